@@ -1,0 +1,1 @@
+"""Bench2Drive scores as pure functions of EpisodeLogs and result records."""
