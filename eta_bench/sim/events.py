@@ -1,0 +1,235 @@
+"""Per-tick event detection in the simulation, by Bench2Drive's rules (see scoring.md)."""
+from __future__ import annotations
+
+import numpy as np
+
+from eta_bench.record import DT, Event, EventKind, Termination
+from eta_bench.sim import actors as ac
+from eta_bench.sim.world import World
+
+# Rule constants (scoring.md).
+COLLISION_SAME_ACTOR_S = 5.0  # [s] the same actor within this time counts once
+COLLISION_SAME_PLACE_M = 5.0  # [m] a collision this close to the previous one counts once
+STANDSTILL = 0.1  # [m/s] below this the ego is standing (collisions are not its fault)
+BLOCKED_S = 60.0  # [s]
+TICK_CAP = 4000  # [ticks] at 20 Hz
+DEVIATION_M = 30.0  # [m] hard route deviation
+DEVIATION_SOFT_M = 15.0  # [m]
+DEVIATION_SOFT_SHARE = 0.30  # share of the route driven beyond the soft distance
+OFF_LANE_MARGIN = 0.5  # [m] beyond the lane half-width
+REACHED_RC = 99.0  # [%]
+REACHED_DIST = 10.0  # [m] to the last route point
+STOP_ZONE_BEFORE = 6.0  # [m] stop-sign zone before the line (ego front bumper)
+STOP_ZONE_AFTER = 1.0  # [m] and past it
+EV_BLOCK_AHEAD = 20.0  # [m] ego this close ahead of an emergency vehicle in its lane blocks it
+EV_BLOCK_S = 4.0  # [s] accumulated blocking time that makes a failure to yield
+
+PEDESTRIAN_KINDS = {"pedestrian"}
+VEHICLE_KINDS = {"vehicle", "emergency", "parked", "accident", "bicycle", "door"}
+
+
+def collision_kind(kind: str) -> EventKind:
+    if kind in PEDESTRIAN_KINDS:
+        return EventKind.COLLISION_PEDESTRIAN
+    if kind in VEHICLE_KINDS:
+        return EventKind.COLLISION_VEHICLE
+    return EventKind.COLLISION_LAYOUT
+
+
+class EventMonitor:
+    """Watches the ego each tick; yields typed events and, eventually, a termination."""
+
+    def __init__(self, world: World, time_limit: float | None = None):
+        self.w = world
+        self.events: list[Event] = []
+        self.progress_idx = 0
+        self.last_collision: dict[int, float] = {}  # actor id -> time
+        self.last_collision_pos: np.ndarray | None = None
+        self.standstill_t = 0.0
+        self.far_dist = 0.0  # [m] driven more than DEVIATION_SOFT_M from the route
+        self.prev_pos = world.ego.position.copy()
+        self.light_done: set[tuple[int, int]] = set()
+        self.stop_state: dict[int, dict] = {}
+        self.ev_block: dict[int, float] = {}
+        self.ev_done: set[int] = set()
+        self.zone_t = 0.0
+        self.zone_done = False
+        self.time_limit = time_limit
+        self.termination: Termination | None = None
+        self.off_route = False
+        self._rear_s: dict[tuple[int, int], float] = {}
+
+    @property
+    def progress(self) -> float:
+        return float(self.w.route.s[self.progress_idx])
+
+    def _emit(self, kind: EventKind, detail: str = "", other=None) -> None:
+        e = self.w.ego
+        self.events.append(Event(self.w.tick, kind, float(e.position[0]), float(e.position[1]),
+                                 detail, getattr(other, "actor_id", None),
+                                 ac.actor_kind(other) if other is not None else None))
+
+    def update(self) -> Termination | None:
+        """Check everything after a physics tick. Returns a termination when the route ends."""
+        w, ego = self.w, self.w.ego
+        self._route_progress()
+        self._collisions()
+        self._lights()
+        self._stop_signs()
+        self._off_route()
+        self._emergency()
+        self._scenario_zone()
+        step = float(np.linalg.norm(ego.position - self.prev_pos))
+        self.prev_pos = ego.position.copy()
+        # Route deviation.
+        d = self._route_distance()
+        if d > DEVIATION_SOFT_M:
+            self.far_dist += step
+        if d >= DEVIATION_M or self.far_dist > DEVIATION_SOFT_SHARE * w.route.length:
+            self._emit(EventKind.ROUTE_DEVIATION, f"Agent deviated from the route at {self._xy()}")
+            return self._end(Termination.ROUTE_DEVIATION)
+        # Reached.
+        rc = 100.0 * self.progress / w.route.length
+        if rc > REACHED_RC and np.linalg.norm(ego.position - w.route.points[-1]) < REACHED_DIST:
+            self.progress_idx = len(w.route.s) - 1
+            return self._end(Termination.REACHED)
+        # Blocked.
+        self.standstill_t = self.standstill_t + DT if ego.speed < STANDSTILL else 0.0
+        if self.standstill_t > BLOCKED_S:
+            self._emit(EventKind.BLOCKED, f"Agent got blocked at {self._xy()}")
+            return self._end(Termination.BLOCKED)
+        if self.time_limit is not None and w.time >= self.time_limit:
+            self._emit(EventKind.ROUTE_TIMEOUT, "Route timeout.")
+            return self._end(Termination.ROUTE_TIMEOUT)
+        if w.tick >= TICK_CAP:
+            return self._end(Termination.TICK_RUNTIME)
+        return None
+
+    def _end(self, t: Termination) -> Termination:
+        self.termination = t
+        return t
+
+    def _xy(self) -> str:
+        p = self.w.ego.position
+        return f"(x={p[0]:.1f}, y={p[1]:.1f}, z=0.0)"
+
+    def _route_progress(self) -> None:
+        r, p = self.w.route, self.w.ego.position
+        i = self.progress_idx
+        # A route point is passed once the ego is beyond it; look at most 2 points ahead.
+        for j in (i + 1, i + 2):
+            if j < len(r.s) and np.dot(p - r.points[j], r.forward[j]) > 0:
+                self.progress_idx = j
+        self.w.ego_progress = self.progress
+
+    def _route_distance(self) -> float:
+        r, p = self.w.route, self.w.ego.position
+        i0, i1 = max(0, self.progress_idx - 5), min(len(r.s), self.progress_idx + 40)
+        return float(np.min(np.linalg.norm(r.points[i0:i1] - p, axis=1)))
+
+    def _collisions(self) -> None:
+        w, ego = self.w, self.w.ego
+        poly = ac.box_polygon(ego.position, ego.heading, ego.LENGTH, ego.WIDTH)
+        for a in w.actors():
+            reach = (ego.LENGTH + a.LENGTH + ego.WIDTH + a.WIDTH) / 2
+            if abs(a.position[0] - ego.position[0]) > reach or abs(a.position[1] - ego.position[1]) > reach:
+                continue
+            if not ac.boxes_overlap(poly, ac.box_polygon(a.position, a.heading, a.LENGTH, a.WIDTH)):
+                continue
+            aid = a.actor_id
+            last = self.last_collision.get(aid)
+            self.last_collision[aid] = w.time
+            if last is not None and w.time - last < COLLISION_SAME_ACTOR_S:
+                continue
+            if ego.speed < STANDSTILL:
+                continue  # hit while standing: not the ego's fault
+            if (self.last_collision_pos is not None and
+                    np.linalg.norm(ego.position - self.last_collision_pos) < COLLISION_SAME_PLACE_M):
+                continue
+            self.last_collision_pos = ego.position.copy()
+            kind = collision_kind(ac.actor_kind(a))
+            self._emit(kind, f"Agent collided against object with type={ac.actor_kind(a)} and "
+                             f"id={aid} at {self._xy()}", a)
+
+    def _lane_coords(self, lane_idx, pos) -> tuple[float, float]:
+        return self.w.layout.lane(lane_idx).local_coordinates(pos)
+
+    def _lights(self) -> None:
+        ego = self.w.ego
+        rear = ego.position - 0.5 * ego.LENGTH * np.array([np.cos(ego.heading), np.sin(ego.heading)])
+        for tl in self.w.lights:
+            for k, (lane_idx, line) in enumerate(tl.lanes):
+                key = (tl.light_id, k)
+                s, lat = self._lane_coords(lane_idx, rear)
+                lane = self.w.layout.lane(lane_idx)
+                prev = self._rear_s.get(key)
+                on = abs(lat) < lane.width_at(s) / 2
+                self._rear_s[key] = s if on else None
+                if key in self.light_done or prev is None or not on:
+                    continue
+                if prev < line <= s:
+                    self.light_done.add(key)
+                    if tl.state(self.w.time) == "red":
+                        self._emit(EventKind.RED_LIGHT,
+                                   f"Agent ran a red light {tl.light_id} at {self._xy()}")
+
+    def _stop_signs(self) -> None:
+        ego = self.w.ego
+        front = ego.position + 0.5 * ego.LENGTH * np.array([np.cos(ego.heading), np.sin(ego.heading)])
+        for i, ss in enumerate(self.w.stop_signs):
+            st = self.stop_state.setdefault(i, {"inside": False, "stopped": False, "done": False})
+            if st["done"]:
+                continue
+            s, lat = self._lane_coords(ss.lane, front)
+            lane = self.w.layout.lane(ss.lane)
+            inside = (ss.s - STOP_ZONE_BEFORE <= s <= ss.s + STOP_ZONE_AFTER
+                      and abs(lat) < lane.width_at(s) / 2 + 1.0)
+            if inside and ego.speed < STANDSTILL:
+                st["stopped"] = True
+            if st["inside"] and not inside:
+                st["done"] = True
+                if s > ss.s and not st["stopped"]:
+                    self._emit(EventKind.STOP_SIGN, f"Agent ran a stop sign {i} at {self._xy()}")
+            st["inside"] = inside
+
+    def _off_route(self) -> None:
+        ego, net = self.w.ego, self.w.layout.network
+        lanes = list(self.w.route_lanes)
+        if self.w.two_ways:
+            lanes += [(b, a, i) for (a, b, _) in self.w.route_lanes
+                      for i in range(len(net.graph.get(b, {}).get(a, [])))]
+        off = True
+        for li in lanes:
+            lane = net.get_lane(li)
+            s, lat = lane.local_coordinates(ego.position)
+            if -1.0 <= s <= lane.length + 1.0 and abs(lat) <= lane.width_at(s) / 2 + OFF_LANE_MARGIN:
+                off = False
+                break
+        self.off_route = off
+
+    def _emergency(self) -> None:
+        ego = self.w.ego
+        f = np.array([np.cos(ego.heading), np.sin(ego.heading)])
+        for ev in self.w.emergency:
+            if ev.actor_id in self.ev_done or ev not in self.w.road.vehicles:
+                continue
+            d = ego.position - ev.position
+            fe = np.array([np.cos(ev.heading), np.sin(ev.heading)])
+            ahead = float(np.dot(d, fe))
+            lateral = abs(float(np.cross(fe, d)))
+            if 0 < ahead < EV_BLOCK_AHEAD and lateral < 2.0 and np.dot(f, fe) > 0.5:
+                self.ev_block[ev.actor_id] = self.ev_block.get(ev.actor_id, 0.0) + DT
+                if self.ev_block[ev.actor_id] > EV_BLOCK_S:
+                    self.ev_done.add(ev.actor_id)
+                    self._emit(EventKind.YIELD_EMERGENCY,
+                               f"Agent failed to yield to an emergency vehicle at {self._xy()}", ev)
+
+    def _scenario_zone(self) -> None:
+        z = self.w.scenario_zone
+        if z is None or self.zone_done:
+            return
+        if z[0] <= self.progress < z[1]:
+            self.zone_t += DT
+            if self.zone_t > self.w.scenario_timeout:
+                self.zone_done = True
+                self._emit(EventKind.SCENARIO_TIMEOUT, f"Agent timed out a scenario at {self._xy()}")

@@ -1,0 +1,375 @@
+"""The world of one route: road, route path, actors, signals and scripted behaviour."""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from highway_env.road.road import Road
+
+from eta_bench.sim import actors as ac
+from eta_bench.sim import roads
+from eta_bench.sim import scene as sc
+from eta_bench.record import DT
+
+LaneIndex = tuple[str, str, int]
+
+
+class Command(enum.IntEnum):
+    """CARLA's RoadOption values, as route commands for agents."""
+
+    LEFT = 1
+    RIGHT = 2
+    STRAIGHT = 3
+    LANEFOLLOW = 4
+    CHANGELANELEFT = 5
+    CHANGELANERIGHT = 6
+
+
+@dataclass(frozen=True)
+class RouteSpec:
+    """One route of a suite: what the world is built from."""
+
+    route_id: str
+    type: str  # Bench2Drive scenario type
+    params: dict = field(default_factory=dict)  # builder parameters, see the type's ranges
+    seed: int = 0
+    town: str = "straight"  # road layout variant name
+    weather: int = 0  # rendering variation index
+    index: int = 0  # n in <Type>_<n>
+
+    def to_dict(self) -> dict:
+        return {"route_id": self.route_id, "type": self.type, "params": dict(self.params),
+                "seed": self.seed, "town": self.town, "weather": self.weather, "index": self.index}
+
+
+@dataclass
+class Leg:
+    """A stretch of the route along one lane, from s0 to s1 [m] of that lane."""
+
+    lane: LaneIndex
+    s0: float
+    s1: float
+    command: Command = Command.LANEFOLLOW
+
+
+class RoutePath:
+    """The route densified to 1 m points, with per-point forward vectors and commands."""
+
+    SPACING = 1.0  # [m]
+    TARGET_SPACING = 20.0  # [m] spacing of the sparse route (target points)
+
+    def __init__(self, layout: roads.Layout, legs: list[Leg]):
+        pts, cmds = [], []
+        for leg in legs:
+            lane = layout.lane(leg.lane)
+            n = max(2, int(np.ceil(abs(leg.s1 - leg.s0) / 0.5)) + 1)
+            for s in np.linspace(leg.s0, leg.s1, n):
+                pts.append(lane.position(s, 0.0))
+                cmds.append(int(leg.command))
+        raw = np.array(pts)
+        # Resample at exactly 1 m of arc length; a gap between two legs (a lane change) is
+        # bridged by the straight segment between them.
+        seg = np.linalg.norm(np.diff(raw, axis=0), axis=1)
+        keep = np.concatenate([[True], seg > 1e-6])
+        raw, cmds = raw[keep], np.array(cmds)[keep]
+        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(raw, axis=0), axis=1))])
+        self.length = float(cum[-1])  # [m]
+        s = np.arange(0.0, self.length + 1e-9, self.SPACING)
+        if s[-1] < self.length - 1e-6:
+            s = np.append(s, self.length)
+        self.s = s  # Shape: (P,)
+        self.points = np.stack([np.interp(s, cum, raw[:, 0]), np.interp(s, cum, raw[:, 1])], 1)
+        d = np.gradient(self.points, axis=0)
+        self.forward = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+        idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cmds) - 1)
+        self.commands = cmds[idx]  # Shape: (P,)
+        self.legs = legs
+        sparse = list(np.arange(0.0, self.length, self.TARGET_SPACING)[1:]) + [self.length]
+        self.target_s = np.array(sparse)
+
+    def point_at(self, s: float) -> np.ndarray:
+        return np.stack([np.interp(s, self.s, self.points[:, 0]),
+                         np.interp(s, self.s, self.points[:, 1])], -1)
+
+    def target_points(self, progress: float) -> np.ndarray:
+        """The sparse route point >= 7.5 m ahead of the progress and the next one. Shape: (2, 2)."""
+        i = int(np.searchsorted(self.target_s, progress + 7.5))
+        i = min(i, len(self.target_s) - 1)
+        j = min(i + 1, len(self.target_s) - 1)
+        return np.stack([self.point_at(self.target_s[i]), self.point_at(self.target_s[j])])
+
+
+@dataclass
+class TrafficLight:
+    """A fixed-cycle signal: green, yellow, red, starting at `offset` into its cycle."""
+
+    light_id: int
+    lanes: list[tuple[LaneIndex, float]]  # controlled lanes and the stop line s [m] on each
+    green: float = 15.0  # [s]
+    yellow: float = 3.0  # [s]
+    red: float = 15.0  # [s]
+    offset: float = 0.0  # [s]
+    state_override: Callable[[float], str | None] | None = None
+
+    def state(self, t: float) -> str:
+        if self.state_override is not None:
+            st = self.state_override(t)
+            if st is not None:
+                return st
+        c = (t + self.offset) % (self.green + self.yellow + self.red)
+        return "green" if c < self.green else ("yellow" if c < self.green + self.yellow else "red")
+
+
+@dataclass
+class StopSign:
+    lane: LaneIndex
+    s: float  # [m] stop line on the lane
+
+
+@dataclass
+class Flow:
+    """A source of traffic at the start of a lane."""
+
+    route: list[LaneIndex]
+    speed: float  # [m/s] initial and target speed
+    gap: float  # [s] mean headway between spawned vehicles
+    t0: float = 0.0  # [s] start time
+    t1: float = 1e9  # [s] end time
+    next_t: float = 0.0
+    min_spacing: float = 12.0  # [m] from the last vehicle in that lane before a spawn
+    lane_change: bool = False
+
+
+@dataclass
+class Trigger:
+    """Runs `action(world)` once, the first tick `condition(world)` holds."""
+
+    condition: Callable[["World"], bool]
+    action: Callable[["World"], None]
+    fired: bool = False
+
+
+class World:
+    """What a scenario builder fills and the env steps. Builders call the add_* methods."""
+
+    def __init__(self, layout: roads.Layout, np_random: np.random.RandomState):
+        self.layout = layout
+        self.road = Road(network=layout.network, np_random=np_random, record_history=False,
+                         neighbour_vehicles_connected_lanes=True)
+        self.rng = np_random
+        self.route: RoutePath | None = None
+        self.route_lanes: list[LaneIndex] = []  # lanes where the ego is "on route"
+        self.ego: ac.EgoVehicle | None = None
+        self.lights: list[TrafficLight] = []
+        self.stop_signs: list[StopSign] = []
+        self.walkers: list[ac.Walker] = []
+        self.flows: list[Flow] = []
+        self.triggers: list[Trigger] = []
+        self.emergency: list[ac.EmergencyVehicle] = []
+        self.two_ways = False  # oncoming lanes count as route lanes (TwoWays scenarios)
+        self.scenario_zone: tuple[float, float] | None = None  # [m] route progress interval
+        self.scenario_timeout = 60.0  # [s]
+        self.junction_s: float | None = None  # [m] route progress of the first junction
+        self.time = 0.0
+        self.tick = 0
+        self._next_id = 1
+        self.ego_progress = 0.0  # kept up to date by the event monitor
+        self._ground_extra: list[sc.GroundPolygon] = []
+
+    # --- building -------------------------------------------------------------------------
+
+    def _id(self, actor) -> None:
+        actor.actor_id = self._next_id
+        self._next_id += 1
+
+    def set_route(self, legs: list[Leg], extra_lanes: list[LaneIndex] = ()) -> None:
+        self.route = RoutePath(self.layout, legs)
+        lanes = []
+        for leg in legs:
+            a, b, _ = leg.lane
+            lanes += [(a, b, i) for i in range(len(self.layout.network.graph[a][b]))]
+        self.route_lanes = list(dict.fromkeys(lanes + list(extra_lanes)))
+        for jn in self.layout.junctions:
+            on = [k for k, leg in enumerate(legs) if leg.lane in jn.connectors.values()]
+            if on and self.junction_s is None:
+                # Route progress where the connector leg starts.
+                start = self.layout.lane(legs[on[0]].lane).position(legs[on[0]].s0, 0)
+                d = np.linalg.norm(self.route.points - start, axis=1)
+                self.junction_s = float(self.route.s[int(np.argmin(d))])
+
+    def spawn_ego(self, speed: float = 0.0, s: float = 0.0) -> ac.EgoVehicle:
+        pos = self.route.point_at(s)
+        i = int(np.clip(s / RoutePath.SPACING, 0, len(self.route.forward) - 1))
+        f = self.route.forward[i]
+        self.ego = ac.EgoVehicle(self.road, pos, float(np.arctan2(f[1], f[0])), speed)
+        self.road.vehicles.insert(0, self.ego)
+        return self.ego
+
+    def add_car(self, lane: LaneIndex, s: float, speed: float, route: list[LaneIndex] | None = None,
+                target_speed: float | None = None, lane_change: bool = False,
+                cls=ac.TrafficCar, lateral: float = 0.0) -> ac.TrafficCar:
+        ln = self.layout.lane(lane)
+        v = cls(self.road, ln.position(s, lateral), ln.heading_at(s), speed, target_lane_index=lane,
+                target_speed=speed if target_speed is None else target_speed,
+                route=list(route) if route else None, enable_lane_change=lane_change)
+        v.signals = self.stop_gap
+        self._id(v)
+        self.road.vehicles.append(v)
+        if isinstance(v, ac.EmergencyVehicle):
+            self.emergency.append(v)
+        return v
+
+    def add_prop(self, kind: str, pos, yaw: float = 0.0, length=None, width=None) -> ac.StaticProp:
+        p = ac.StaticProp(self.road, np.asarray(pos, dtype=float), yaw, kind, length, width)
+        self._id(p)
+        self.road.objects.append(p)
+        return p
+
+    def add_prop_on_lane(self, kind: str, lane: LaneIndex, s: float, lateral: float = 0.0,
+                         yaw_offset: float = 0.0, **kw) -> ac.StaticProp:
+        ln = self.layout.lane(lane)
+        return self.add_prop(kind, ln.position(s, lateral), ln.heading_at(s) + yaw_offset, **kw)
+
+    def add_walker(self, path, speed: float, kind: str = "pedestrian",
+                   trigger: float | None = None) -> ac.Walker:
+        w = ac.Walker(np.asarray(path, dtype=float), speed, kind, trigger)
+        self._id(w)
+        self.walkers.append(w)
+        return w
+
+    def add_light(self, lanes: list[tuple[LaneIndex, float]], **timing) -> TrafficLight:
+        tl = TrafficLight(len(self.lights), lanes, **timing)
+        self.lights.append(tl)
+        for lane, s in lanes:
+            roads.add_stop_line(self.layout, lane, s)
+        return tl
+
+    def add_stop_sign(self, lane: LaneIndex, s: float) -> StopSign:
+        st = StopSign(lane, s)
+        self.stop_signs.append(st)
+        roads.add_stop_line(self.layout, lane, s)
+        return st
+
+    def add_flow(self, route: list[LaneIndex], speed: float, gap: float, **kw) -> Flow:
+        f = Flow(route=route, speed=speed, gap=gap, **kw)
+        f.next_t = f.t0
+        self.flows.append(f)
+        return f
+
+    def add_trigger(self, condition, action) -> None:
+        self.triggers.append(Trigger(condition, action))
+
+    def when_progress(self, s: float, action) -> None:
+        """Run `action(world)` once the ego's route progress reaches s [m]."""
+        self.add_trigger(lambda w: w.ego_progress >= s, action)
+
+    # --- queries --------------------------------------------------------------------------
+
+    def light_state(self, light: TrafficLight) -> str:
+        return light.state(self.time)
+
+    def stop_gap(self, v) -> float | None:
+        """Distance [m] from a traffic car's front to the stop line of a red/yellow light ahead."""
+        best = None
+        lane_idx = v.lane_index
+        if lane_idx is None:
+            return None
+        lane = self.layout.lane(lane_idx)
+        s, _ = lane.local_coordinates(v.position)
+        front = s + v.LENGTH / 2
+        nxt = None
+        if getattr(v, "route", None):
+            for k, li in enumerate(v.route[:-1]):
+                if li[:2] == lane_idx[:2]:
+                    nxt = v.route[k + 1]
+                    break
+        for tl in self.lights:
+            st = tl.state(self.time)
+            if st == "green":
+                continue
+            for li, line in tl.lanes:
+                if li == lane_idx:
+                    gap = line - front
+                elif nxt is not None and li[:2] == nxt[:2]:
+                    gap = (lane.length - front) + line
+                else:
+                    continue
+                if gap < -0.5:
+                    continue
+                # On yellow, go on when the stop cannot be made comfortably (< 3 m/s2).
+                if st == "yellow" and v.speed ** 2 / (2 * max(gap, 0.1)) > 3.0:
+                    continue
+                best = gap if best is None else min(best, gap)
+        return best
+
+    def actors(self) -> list:
+        """Every actor other than the ego: traffic, props and walkers."""
+        return [v for v in self.road.vehicles if v is not self.ego] + list(self.road.objects) + [
+            w for w in self.walkers]
+
+    def background_speed(self) -> float:
+        """Mean speed of moving-capable background vehicles [m/s] (NaN when there are none)."""
+        sp = [v.speed for v in self.road.vehicles if v is not self.ego
+              and not isinstance(v, ac.EmergencyVehicle)]
+        return float(np.mean(sp)) if sp else float("nan")
+
+    # --- stepping -------------------------------------------------------------------------
+
+    def pre_step(self) -> None:
+        """Scripted behaviour before the physics tick: triggers, flows."""
+        for tr in self.triggers:
+            if not tr.fired and tr.condition(self):
+                tr.fired = True
+                tr.action(self)
+        for fl in self.flows:
+            if fl.t0 <= self.time <= fl.t1 and self.time >= fl.next_t:
+                lane = fl.route[0]
+                if self._lane_clear(lane, fl.min_spacing):
+                    self.add_car(lane, 0.0, fl.speed, route=fl.route, lane_change=fl.lane_change)
+                    fl.next_t = self.time + fl.gap * float(self.rng.uniform(0.8, 1.2))
+
+    def _lane_clear(self, lane: LaneIndex, spacing: float) -> bool:
+        ln = self.layout.lane(lane)
+        for v in self.road.vehicles:
+            s, r = ln.local_coordinates(v.position)
+            if abs(r) < ln.width_at(0) and -spacing < s < spacing:
+                return False
+        return True
+
+    def post_step(self) -> None:
+        for w in self.walkers:
+            w.update(DT, self.ego_progress)
+        # Traffic at the end of its last lane leaves the world.
+        keep = []
+        for v in self.road.vehicles:
+            if v is not self.ego and v.lane is not None:
+                nxt = self.road.network.graph.get(v.lane_index[1], {})
+                if not nxt and v.lane.local_coordinates(v.position)[0] > v.lane.length - 1.0:
+                    continue
+            keep.append(v)
+        self.road.vehicles[:] = keep
+        self.time += DT
+        self.tick += 1
+
+    # --- drawing --------------------------------------------------------------------------
+
+    def scene(self) -> sc.Scene:
+        boxes = [ac.to_box(a) for a in self.actors()]
+        lights = []
+        for tl in self.lights:
+            st = tl.state(self.time)
+            for lane_idx, s in tl.lanes:
+                lane = self.layout.lane(lane_idx)
+                w = lane.width_at(s)
+                # Head on a pole at the right edge, 2 m past the stop line, facing the traffic.
+                p = lane.position(s + 2.0, w / 2 + 0.3)
+                lights.append(sc.LightHead(float(p[0]), float(p[1]), 5.0,
+                                           float(lane.heading_at(s) + np.pi), st))
+        signs = []
+        for ss in self.stop_signs:
+            lane = self.layout.lane(ss.lane)
+            p = lane.position(ss.s, lane.width_at(ss.s) / 2 + 0.6)
+            signs.append(sc.Sign(float(p[0]), float(p[1]), float(lane.heading_at(ss.s) + np.pi)))
+        return sc.Scene(ground=self.layout.ground, boxes=boxes, lights=lights, signs=signs)
