@@ -76,12 +76,24 @@ class TrafficCar(IDMVehicle):
 
 
 class EmergencyVehicle(TrafficCar):
-    """Fast vehicle approaching from behind in the ego's lane; it never changes lane itself."""
+    """Fast vehicle approaching from behind in the ego's lane; it never changes lane itself
+    and, unlike traffic, is not held to the lane's speed limit."""
 
     kind = "emergency"
     COMFORT_ACC_MAX = 4.0
+    DISTANCE_WANTED = 8.0  # [m] it closes in on whoever blocks it
+    TIME_WANTED = 0.5  # [s]
     LENGTH = 6.0
     WIDTH = 2.2
+
+    def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
+        if ego_vehicle is not self:
+            return super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
+        acc = self.COMFORT_ACC_MAX * (1 - (max(self.speed, 0) / max(self.target_speed, 0.1)) ** 4)
+        if front_vehicle is not None:
+            gap = self.lane_distance_to(front_vehicle)
+            acc -= self.COMFORT_ACC_MAX * (self.desired_gap(self, front_vehicle) / max(gap, 0.1)) ** 2
+        return acc
 
 
 class StaticProp(Obstacle):
@@ -104,8 +116,11 @@ class Walker:
     steps them and checks their contacts with the ego.
     """
 
+    SIZES = {"pedestrian": (0.6, 0.6), "bicycle": (1.8, 0.6), "vehicle": (4.6, 1.9)}
+
     def __init__(self, path: np.ndarray, speed: float, kind: str = "pedestrian",
-                 trigger: float | None = None, wait: float = 0.0):
+                 trigger: float | None = None, wait: float = 0.0, accel: float | None = None,
+                 profile: tuple | None = None):
         self.path = np.asarray(path, dtype=float)  # Shape: (K, 2)
         seg = np.diff(self.path, axis=0)
         self.seg_len = np.linalg.norm(seg, axis=1)
@@ -114,11 +129,14 @@ class Walker:
         self.kind = kind
         self.trigger = trigger  # [m] route progress of the ego that starts the walk (None: now)
         self.wait = wait  # [s] pause mid-path once started (a pedestrian hesitating), unused if 0
+        self.accel = accel  # [m/s2] speed changes at this rate (None: at once)
+        # Optional target speed along the path: ((s0, v0), (s1, v1), ...) [m], [m/s].
+        self.profile = np.array(profile, dtype=float) if profile else None
         self.s = 0.0
         self.active = trigger is None
-        self.speed = 0.0
+        self.speed = 0.0 if accel is not None else float(speed)
         self.actor_id = -1
-        self.LENGTH, self.WIDTH = ((0.6, 0.6) if kind == "pedestrian" else (1.8, 0.6))
+        self.LENGTH, self.WIDTH = self.SIZES.get(kind, (1.0, 1.0))
         self.position = self.path[0].copy()
         self.heading = float(np.arctan2(seg[0][1], seg[0][0]))
         self.done = False
@@ -129,7 +147,14 @@ class Walker:
         if not self.active or self.done:
             self.speed = 0.0
             return
-        self.speed = self.cruise_speed
+        target = self.cruise_speed
+        if self.profile is not None:
+            target = float(np.interp(self.s, self.profile[:, 0], self.profile[:, 1]))
+        if self.accel is None:
+            self.speed = target
+        else:
+            step = self.accel * dt
+            self.speed = float(np.clip(target, self.speed - step, self.speed + step))
         self.s = min(self.s + self.speed * dt, self.cum[-1])
         if self.s >= self.cum[-1]:
             self.done = True

@@ -21,7 +21,7 @@ REACHED_RC = 99.0  # [%]
 REACHED_DIST = 10.0  # [m] to the last route point
 STOP_ZONE_BEFORE = 6.0  # [m] stop-sign zone before the line (ego front bumper)
 STOP_ZONE_AFTER = 1.0  # [m] and past it
-EV_BLOCK_AHEAD = 20.0  # [m] ego this close ahead of an emergency vehicle in its lane blocks it
+EV_BLOCK_AHEAD = 25.0  # [m] ego this close ahead of an emergency vehicle in its lane blocks it
 EV_BLOCK_S = 4.0  # [s] accumulated blocking time that makes a failure to yield
 
 PEDESTRIAN_KINDS = {"pedestrian"}

@@ -139,14 +139,13 @@ def straight_road(length: float, n_fwd: int, n_back: int = 0, speed_limit: float
 
 
 def merge_road(main_length: float, merge_at: float, ramp_length: float, n_main: int = 2,
-               speed_limit: float = 22.0, ramp_angle_deg: float = 12.0,
+               speed_limit: float = 22.0, ramp_angle_deg: float = 12.0, accel_len: float = 70.0,
                name: str = "merge") -> Layout:
-    """A main road "m0"->"m1"->"m2" (n_main lanes, along +x) and an on-ramp joining from the right:
-    ramp "r0"->"r1" (straight, inclined), then an acceleration lane "m1"->"m2" beside the main
-    road that ends `accel_len` later, so the ramp traffic must merge into the main right lane."""
+    """A main road "m0"->"m1"->"m2" (n_main lanes along +x, lane 0 on the left) and an on-ramp
+    "r0"->"m1" joining from the right into an acceleration lane, lane n_main of "m1"->"m2",
+    which ends `accel_len` after the merge point: ramp traffic must move into lane n_main - 1."""
     bl = _Builder(name)
     w = LANE_WIDTH
-    accel_len = 60.0
     for i in range(n_main):
         lines_a = (C if i == 0 else S, C if i == n_main - 1 else N)
         lines_b = (C if i == 0 else S, S if i == n_main - 1 else N)
@@ -157,16 +156,14 @@ def merge_road(main_length: float, merge_at: float, ramp_length: float, n_main: 
                                         line_types=(lines_b if i == n_main - 1 else lines_a),
                                         speed_limit=speed_limit),
                shoulder=(i == 0, False))
-    # Acceleration lane, then the ramp leading into it.
     y = n_main * w
     acc = StraightLane([merge_at, y], [merge_at + accel_len, y], width=w, line_types=(N, C),
                        speed_limit=speed_limit)
-    bl.add("m1", "mx", acc, shoulder=(False, True))
-    # The acceleration lane's end: a short taper back into the main right lane.
+    bl.add("m1", "m2", acc, shoulder=(False, True))
     ang = np.radians(ramp_angle_deg)
     start = np.array([merge_at - ramp_length * np.cos(ang), y + ramp_length * np.sin(ang)])
     bl.add("r0", "m1", StraightLane(start, [merge_at, y], width=w, line_types=(C, C),
-                                    speed_limit=speed_limit))
+                                    speed_limit=speed_limit), shoulder=(False, True))
     # Beyond the acceleration lane the main road carries on with its right shoulder.
     bl.layout.ground.append(sc.GroundPolygon(
         _strip(bl.layout.lane(("m1", "m2", n_main - 1)),

@@ -233,8 +233,10 @@ class World:
         return self.add_prop(kind, ln.position(s, lateral), ln.heading_at(s) + yaw_offset, **kw)
 
     def add_walker(self, path, speed: float, kind: str = "pedestrian",
-                   trigger: float | None = None) -> ac.Walker:
-        w = ac.Walker(np.asarray(path, dtype=float), speed, kind, trigger)
+                   trigger: float | None = None, accel: float | None = None,
+                   profile: tuple | None = None) -> ac.Walker:
+        w = ac.Walker(np.asarray(path, dtype=float), speed, kind, trigger, accel=accel,
+                      profile=profile)
         self._id(w)
         self.walkers.append(w)
         return w

@@ -1,0 +1,1 @@
+"""Scenario types (declared builders) and route suites (data)."""

@@ -1,0 +1,1 @@
+"""Scenario types at junctions: lights, stop signs, priorities, crossing actors."""
