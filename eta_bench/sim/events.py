@@ -163,7 +163,8 @@ class EventMonitor:
                 s, lat = self._lane_coords(lane_idx, rear)
                 lane = self.w.layout.lane(lane_idx)
                 prev = self._rear_s.get(key)
-                on = abs(lat) < lane.width_at(s) / 2
+                # A car cutting the corner still crosses the line: a metre of slack.
+                on = abs(lat) < lane.width_at(s) / 2 + 1.0
                 self._rear_s[key] = s if on else None
                 if key in self.light_done or prev is None or not on:
                     continue
@@ -194,6 +195,11 @@ class EventMonitor:
 
     def _off_route(self) -> None:
         ego, net = self.w.ego, self.w.layout.network
+        # As in the CARLA leaderboard, lanes are not checked inside junctions.
+        for jn in self.w.layout.junctions:
+            if np.all(np.abs(ego.position - jn.center) <= jn.radius):
+                self.off_route = False
+                return
         lanes = list(self.w.route_lanes)
         if self.w.two_ways:
             lanes += [(b, a, i) for (a, b, _) in self.w.route_lanes

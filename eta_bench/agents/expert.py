@@ -1,0 +1,1 @@
+"""The PDM-Lite-like privileged expert (being written)."""
