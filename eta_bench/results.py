@@ -1,0 +1,436 @@
+"""CARLA-leaderboard results files: records from EpisodeLogs, atomic writes, resume by key."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+import eta_bench
+from eta_bench.metrics import tables as T
+from eta_bench.metrics.comfort import trace_to_metric_info
+from eta_bench.metrics.route import score_route
+from eta_bench.metrics.suite import parse_route_id, record_route
+from eta_bench.record import EpisodeLog
+
+METRIC_INFO_NAME = "metric_info.json"
+
+
+class ResultsError(Exception):
+    """A results file that cannot be read or does not have the leaderboard's structure."""
+
+
+# --- JSON helpers ---------------------------------------------------------------------------
+
+
+def _jsonable(obj):
+    """Plain-JSON copy: numpy scalars and arrays to Python, NaN and inf to None."""
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def atomic_write_json(path: str | os.PathLike, obj, indent: int | None = 2) -> Path:
+    """Write JSON so that a reader sees the old file or the new one, never half of one.
+
+    Temp file in the same folder (os.replace is atomic only within a file system), fsync of
+    the file before the rename and of the folder after it, temp file removed on any error.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(_jsonable(obj), indent=indent, allow_nan=False)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    try:  # make the rename itself durable; not possible on every platform
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+    except OSError:
+        return path
+    try:
+        os.fsync(dir_fd)
+    except OSError:
+        pass
+    finally:
+        os.close(dir_fd)
+    return path
+
+
+# --- one record -----------------------------------------------------------------------------
+
+
+def _latency(extra: Mapping) -> dict:
+    """The agent's latency figures from EpisodeLog.extra, normalised.
+
+    Accepted: extra["latency"] = {"mean_ms": ..., "mode": ..., anything else}, or a number
+    [ms], or the flat extra["latency_ms"] [ms] and extra["latency_mode"]. The result always
+    has mean_ms and mode (None when unknown).
+    """
+    raw = extra.get("latency")
+    lat = {"mean_ms": float(raw)} if isinstance(raw, (int, float)) else dict(raw or {})
+    lat.setdefault("mean_ms", extra.get("latency_ms"))
+    lat.setdefault("mode", extra.get("latency_mode"))
+    return lat
+
+
+def route_name(route_id: str, seed_index: int) -> str:
+    """The leaderboard route id: RouteScenario_<id>_rep<k> (k = seed index)."""
+    return f"RouteScenario_{route_id}_rep{seed_index}"
+
+
+def save_name(log: EpisodeLog, seed_index: int) -> str:
+    """Folder name of the route's per-tick files, as the leaderboard's minus its timestamp."""
+    name = f"{route_name(log.route_id, seed_index)}_{log.town}_" \
+           f"{log.scenario_type}_{log.scenario_index}_{log.weather}"
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+def make_record(log: EpisodeLog, seed_index: int = 0, comfort_mode: str = "b2d", *,
+                index: int = -1, version: str | None = None) -> dict:
+    """A leaderboard route record for one run, with our numbers under record["eta_bench"].
+
+    The CARLA fields come first, in the leaderboard's own order, so Bench2Drive's tools read
+    the record unchanged; `index` is the record's position (the results file renumbers it).
+    """
+    s = score_route(log, comfort_mode=comfort_mode)
+    return {
+        "index": index,
+        "route_id": route_name(log.route_id, seed_index),
+        "scenario_name": f"{log.scenario_type}_{log.scenario_index}",
+        "weather_id": log.weather,
+        "save_name": save_name(log, seed_index),
+        "status": s.status,
+        "num_infractions": s.num_infractions,
+        "infractions": {k: list(v) for k, v in s.infractions.items()},
+        "scores": {
+            "score_route": s.route_completion,
+            "score_penalty": s.infraction_penalty,
+            "score_composed": s.driving_score,
+        },
+        "meta": {
+            "route_length": round(float(log.route_length), T.ROUND_DIGITS),
+            "duration_game": round(log.duration_game, T.ROUND_DIGITS),
+            "duration_system": round(float(log.duration_system), T.ROUND_DIGITS),
+        },
+        "town_name": log.town,
+        "eta_bench": {
+            "route": log.route_id,
+            "scenario_type": log.scenario_type,
+            "scenario_index": log.scenario_index,
+            "seed": log.seed,
+            "seed_index": seed_index,
+            "agent": log.agent,
+            "version": version or eta_bench.__version__,
+            "termination": log.termination.value,
+            "success": s.success,
+            "route_length": float(log.route_length),  # [m] unrounded
+            "junction_progress": log.junction_progress,  # [m]
+            "km_driven": s.km_driven,  # [km]
+            "outside_route_pct": s.outside_route_pct,  # [%]
+            "outside_route_m": s.outside_route_m,  # [m]
+            "efficiency_checkpoints": list(s.efficiency_checkpoints),  # [%]
+            "efficiency": s.efficiency,  # [%]
+            "comfort_b2d": s.comfort_b2d,  # 0..1
+            "comfort_physical": s.comfort_physical,  # 0..1
+            "comfort_mode": comfort_mode,
+            "comfort": s.comfort,  # 0..1, in comfort_mode
+            "latency": _latency(log.extra),
+            "ticks": log.ticks,
+            "detail": log.detail,
+        },
+    }
+
+
+def record_key(record: Mapping) -> tuple[str, int]:
+    """Resume key of a record: (our route id, seed); Bench2Drive records use the repetition."""
+    eta = record.get("eta_bench") or {}
+    if "seed" in eta:
+        return record_route(record), int(eta["seed"])
+    return parse_route_id(record["route_id"])
+
+
+# --- the whole file -------------------------------------------------------------------------
+
+
+def global_record(records: Sequence[Mapping], total_routes: int) -> dict:
+    """The leaderboard's global record, as its compute_global_statistics computes it.
+
+    Means are over `total_routes` (absent routes count 0), the std divides by total - 1 but
+    sums only present records, infractions are per km driven except outside_route_lanes
+    (km driven outside the lanes, parsed from the message as the leaderboard does).
+    """
+    total = max(int(total_routes), 1)
+    score_keys = ("score_composed", "score_route", "score_penalty")
+    gr = {
+        "index": -1,
+        "route_id": -1,
+        "status": T.STATUS_PERFECT,
+        "infractions": {k: 0 for k in T.INFRACTION_KEYS},
+        "scores_mean": {k: 0.0 for k in score_keys},
+        "scores_std_dev": {k: 0.0 for k in score_keys},
+        "meta": {"total_length": 0.0, "duration_game": 0.0, "duration_system": 0.0,
+                 "exceptions": []},
+    }
+    result = T.STATUS_PERFECT
+    for r in records:
+        for k in score_keys:
+            gr["scores_mean"][k] += r["scores"][k] / total
+        for k, src in (("total_length", "route_length"), ("duration_game", "duration_game"),
+                       ("duration_system", "duration_system")):
+            gr["meta"][k] += r.get("meta", {}).get(src, 0.0)
+        route_result = "Failed" if "Failed" in r["status"] else r["status"]
+        if route_result == "Failed":
+            gr["meta"]["exceptions"].append([r["route_id"], r.get("index", -1), r["status"]])
+            result = route_result
+        elif result == T.STATUS_PERFECT and route_result != T.STATUS_PERFECT:
+            result = route_result
+    for k in score_keys:
+        gr["scores_mean"][k] = round(gr["scores_mean"][k], T.ROUND_DIGITS_SCORE)
+    gr["status"] = result
+    if total > 1:
+        for k in score_keys:
+            ss = sum((r["scores"][k] - gr["scores_mean"][k]) ** 2 for r in records)
+            gr["scores_std_dev"][k] = round(math.sqrt(ss / (total - 1)), T.ROUND_DIGITS)
+    else:
+        gr["scores_std_dev"] = {k: 0 for k in score_keys}
+
+    km = 0.0
+    for r in records:
+        km += r.get("meta", {}).get("route_length", 0.0) / 1000 * r["scores"]["score_route"] / 100
+        for k in T.INFRACTION_KEYS:
+            msgs = r["infractions"].get(k, [])
+            if k == "outside_route_lanes":
+                gr["infractions"][k] += float(msgs[0].split(" ")[8]) / 1000 if msgs else 0.0
+            else:
+                gr["infractions"][k] += len(msgs)
+    km = max(km, 0.001)
+    for k in T.INFRACTION_KEYS:
+        if k != "outside_route_lanes":
+            gr["infractions"][k] /= km
+        gr["infractions"][k] = round(gr["infractions"][k], T.ROUND_DIGITS)
+    return gr
+
+
+def new_results(*, suite: str | None = None, n_routes: int = 0, n_seeds: int = 1,
+                agent: str | None = None, config: Mapping | None = None,
+                sensors: Sequence[str] = (), comfort_mode: str = "b2d") -> dict:
+    """An empty results document; our run description goes under the top-level "eta_bench"."""
+    data = {
+        "_checkpoint": {"global_record": {}, "progress": [0, n_routes * n_seeds], "records": []},
+        "entry_status": "Started",
+        "eligible": T.ELIGIBLE["Started"],
+        "sensors": list(sensors),
+        "values": [],
+        "labels": [],
+        "eta_bench": {
+            "version": eta_bench.__version__,
+            "suite": suite,
+            "n_routes": n_routes,
+            "n_seeds": n_seeds,
+            "agent": agent,
+            "comfort_mode": comfort_mode,
+            "config": dict(config) if config is not None else None,
+        },
+    }
+    return refresh(data)
+
+
+def refresh(data: Mapping) -> dict:
+    """Recompute indices, progress, global record, values/labels and entry status."""
+    data = dict(data)
+    cp = dict(data["_checkpoint"])
+    records = [dict(r, index=i) for i, r in enumerate(cp["records"])]
+    meta = data.get("eta_bench") or {}
+    planned = int(meta.get("n_routes") or 0) * int(meta.get("n_seeds") or 1)
+    total = max(planned, len(records))
+    cp["records"] = records
+    cp["progress"] = [len(records), total]
+    gr = global_record(records, total) if records else {}
+    cp["global_record"] = gr
+    data["_checkpoint"] = cp
+    if gr:
+        data["values"] = [str(gr["scores_mean"][key]) if key.startswith("score_")
+                          else str(gr["infractions"][key]) for _, key in T.RESULT_LABELS]
+        data["labels"] = [label for label, _ in T.RESULT_LABELS]
+    if any(T.STATUS_SIMULATION_CRASHED in r["status"] for r in records):
+        entry = "Crashed"
+    elif records and len(records) >= total:
+        entry = "Finished"
+    else:
+        entry = "Started"
+    data["entry_status"] = entry
+    data["eligible"] = T.ELIGIBLE[entry]
+    return data
+
+
+def add_record(data: Mapping, record: Mapping) -> dict:
+    """New document with `record` added, replacing the record of the same (route, seed)."""
+    key = record_key(record)
+    records = list(data["_checkpoint"]["records"])
+    for i, r in enumerate(records):
+        if record_key(r) == key:
+            records[i] = dict(record)
+            break
+    else:
+        records.append(dict(record))
+    return refresh({**data, "_checkpoint": {**data["_checkpoint"], "records": records}})
+
+
+def done_keys(data: Mapping) -> set[tuple[str, int]]:
+    """(route, seed) of every record present: what a resumed run can skip."""
+    return {record_key(r) for r in data["_checkpoint"]["records"]}
+
+
+def _fail(path, msg: str):
+    raise ResultsError(f"{path}: {msg}")
+
+
+def validate_results(data, path: str | os.PathLike = "<results>") -> dict:
+    """Check the structure scoring relies on; ResultsError names the file and the problem.
+
+    Accepts our files, the leaderboard's and Bench2Drive's merged.json (records only).
+    """
+    if not isinstance(data, dict):
+        _fail(path, "not a results file: the top level is not a JSON object")
+    cp = data.get("_checkpoint")
+    if not isinstance(cp, dict):
+        _fail(path, "not a results file: no '_checkpoint' object")
+    records = cp.get("records")
+    if not isinstance(records, list):
+        _fail(path, "not a results file: '_checkpoint.records' is not a list")
+    for i, r in enumerate(records):
+        where = f"record {i}"
+        if not isinstance(r, dict):
+            _fail(path, f"{where} is not an object")
+        if not isinstance(r.get("route_id"), str):
+            _fail(path, f"{where} has no string 'route_id'")
+        if not isinstance(r.get("status"), str):
+            _fail(path, f"{where} ({r['route_id']}) has no string 'status'")
+        scores = r.get("scores")
+        if not isinstance(scores, dict) or not all(
+                isinstance(scores.get(k), (int, float)) and not isinstance(scores.get(k), bool)
+                for k in ("score_route", "score_penalty", "score_composed")):
+            _fail(path, f"{where} ({r['route_id']}) lacks numeric scores "
+                        "score_route/score_penalty/score_composed")
+        infr = r.get("infractions")
+        if not isinstance(infr, dict) or not all(isinstance(v, list) for v in infr.values()):
+            _fail(path, f"{where} ({r['route_id']}) has no 'infractions' object of lists")
+    return data
+
+
+def load_results(path: str | os.PathLike) -> dict:
+    """Read and validate a results file; ResultsError (one line, naming it) if it is not one."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except json.JSONDecodeError as e:
+        _fail(path, f"not valid JSON ({e.msg} at line {e.lineno} column {e.colno})")
+    except UnicodeDecodeError:
+        _fail(path, "not valid JSON (not UTF-8 text)")
+    except OSError as e:
+        _fail(path, f"cannot be read ({e.strerror or e})")
+    return validate_results(data, path)
+
+
+def write_results(path: str | os.PathLike, data: Mapping) -> Path:
+    """Atomically write a results document (after refreshing its derived fields)."""
+    return atomic_write_json(path, refresh(data), indent=2)
+
+
+def write_metric_info(log: EpisodeLog, out_dir: str | os.PathLike, name: str) -> Path:
+    """Atomically write <out_dir>/<name>/metric_info.json: the per-tick comfort log."""
+    return atomic_write_json(Path(out_dir) / name / METRIC_INFO_NAME,
+                             trace_to_metric_info(log.trace) if log.ticks else {}, indent=None)
+
+
+class ResultsFile:
+    """One results file on disk, rewritten atomically after every route.
+
+    metric_info.json files go to <results folder>/<save_name>/, where Bench2Drive's own tool
+    looks for them when given that folder.
+    """
+
+    def __init__(self, path: str | os.PathLike, data: Mapping):
+        self.path = Path(path)
+        self.data = refresh(validate_results(dict(data), self.path))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "ResultsFile":
+        return cls(path, load_results(path))
+
+    @classmethod
+    def open(cls, path: str | os.PathLike, *, suite: str, n_routes: int, n_seeds: int = 1,
+             agent: str | None = None, config: Mapping | None = None,
+             sensors: Sequence[str] = (), comfort_mode: str = "b2d") -> "ResultsFile":
+        """Resume the file if it exists (same suite, agent and config), else start one."""
+        path = Path(path)
+        if not path.exists():
+            rf = cls(path, new_results(suite=suite, n_routes=n_routes, n_seeds=n_seeds,
+                                       agent=agent, config=config, sensors=sensors,
+                                       comfort_mode=comfort_mode))
+            rf.write()
+            return rf
+        data = load_results(path)
+        meta = dict(data.get("eta_bench") or {})
+        for key, want in (("suite", suite), ("n_routes", n_routes), ("agent", agent),
+                          ("config", None if config is None else _jsonable(config))):
+            have = meta.get(key)
+            if want is not None and have is not None and have != want:
+                _fail(path, f"holds a run with another {key} ({have!r:.80} != {want!r:.80}); "
+                            "use another output file to start a new run")
+        meta.update(suite=suite, n_routes=n_routes, n_seeds=n_seeds,
+                    comfort_mode=comfort_mode, version=eta_bench.__version__)
+        if agent is not None:
+            meta["agent"] = agent
+        if config is not None:
+            meta["config"] = dict(config)
+        data["eta_bench"] = meta
+        if sensors:
+            data["sensors"] = list(sensors)
+        return cls(path, data)
+
+    @property
+    def records(self) -> list[dict]:
+        return self.data["_checkpoint"]["records"]
+
+    @property
+    def comfort_mode(self) -> str:
+        return (self.data.get("eta_bench") or {}).get("comfort_mode") or "b2d"
+
+    def done_keys(self) -> set[tuple[str, int]]:
+        return done_keys(self.data)
+
+    def add(self, log: EpisodeLog, seed_index: int = 0) -> dict:
+        """Score one run, write its metric_info.json, then the results file; returns the record."""
+        record = make_record(log, seed_index, comfort_mode=self.comfort_mode)
+        write_metric_info(log, self.path.parent, record["save_name"])
+        self.add_record(record)
+        return record
+
+    def add_record(self, record: Mapping) -> None:
+        self.data = add_record(self.data, record)
+        self.write()
+
+    def write(self) -> Path:
+        return write_results(self.path, self.data)

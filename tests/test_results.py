@@ -1,0 +1,168 @@
+"""Tests of the leaderboard-format results file: records, atomic writes, resume, errors."""
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+
+from eta_bench import results as R
+from eta_bench.metrics import tables as T
+from eta_bench.record import DT, TRACE_FIELDS, EpisodeLog, Event, EventKind, Termination
+
+
+def make_log(route_id="7", seed=11, n=200, length=100.0, termination=Termination.REACHED,
+             events=(), yaw_rate=0.0, stype="Accident"):
+    tr = {k: np.zeros(n) for k in TRACE_FIELDS}
+    tr["progress"] = np.linspace(0.5, length, n)
+    tr["x"] = tr["progress"].copy()
+    tr["speed"][:] = 10.0
+    tr["traffic_speed"][:] = 10.0
+    tr["yaw_rate"][:] = yaw_rate
+    return EpisodeLog(route_id=route_id, scenario_type=stype, scenario_index=2,
+                      town="Town05", weather=3, seed=seed, agent="expert",
+                      route_length=length, termination=termination, trace=tr,
+                      events=tuple(events), junction_progress=30.0, duration_system=1.5,
+                      extra={"latency_ms": 12.5, "latency_mode": "critical_path"})
+
+
+def test_record_has_the_leaderboard_structure():
+    rec = R.make_record(make_log(events=[Event(5, EventKind.COLLISION_VEHICLE, 1.0, 2.0)]),
+                        seed_index=2)
+    assert rec["route_id"] == "RouteScenario_7_rep2"
+    assert rec["scenario_name"] == "Accident_2"
+    assert (rec["town_name"], rec["weather_id"]) == ("Town05", 3)
+    assert rec["save_name"] == "RouteScenario_7_rep2_Town05_Accident_2_3"
+    assert list(rec["infractions"]) == list(T.INFRACTION_KEYS)
+    assert all(isinstance(v, list) for v in rec["infractions"].values())
+    assert rec["scores"] == {"score_route": 100.0, "score_penalty": 0.6, "score_composed": 60.0}
+    assert rec["meta"] == {"route_length": 100.0, "duration_game": round(200 * DT, 3),
+                           "duration_system": 1.5}
+    assert rec["status"] == "Completed"
+    assert rec["num_infractions"] == sum(len(v) for v in rec["infractions"].values())
+    eta = rec["eta_bench"]
+    assert (eta["seed"], eta["seed_index"], eta["route"], eta["agent"]) == (11, 2, "7", "expert")
+    assert eta["efficiency_checkpoints"] and eta["efficiency"] == 100.0
+    assert eta["junction_progress"] == 30.0 and eta["success"] is False
+    assert eta["latency"] == {"mean_ms": 12.5, "mode": "critical_path"}
+    json.dumps(rec, allow_nan=False)  # plain JSON
+
+
+def test_round_trip_resume_and_replace(tmp_path):
+    path = tmp_path / "run" / "results.json"
+    rf = R.ResultsFile.open(path, suite="dev", n_routes=2, n_seeds=1, agent="expert",
+                            config={"fps": 20})
+    rf.add(make_log("7"))
+    rf.add(make_log("8", termination=Termination.BLOCKED))
+    again = R.ResultsFile.open(path, suite="dev", n_routes=2, agent="expert",
+                               config={"fps": 20})
+    assert again.records == rf.records
+    assert again.done_keys() == {("7", 11), ("8", 11)}
+    assert again.data["_checkpoint"]["progress"] == [2, 2]
+    assert again.data["entry_status"] == "Finished" and again.data["eligible"] is True
+    # The same (route, seed) replaces its record instead of adding one.
+    again.add(make_log("8"))
+    assert len(again.records) == 2
+    assert [r["status"] for r in again.records] == ["Completed", "Completed"]
+    assert [r["index"] for r in again.records] == [0, 1]
+    on_disk = R.load_results(path)
+    assert on_disk["_checkpoint"]["global_record"]["scores_mean"]["score_composed"] == 100.0
+    assert on_disk["eta_bench"]["suite"] == "dev" and on_disk["eta_bench"]["config"] == {"fps": 20}
+    assert len(on_disk["values"]) == len(on_disk["labels"]) == 15
+
+
+def test_atomic_write_leaves_no_temp_file(tmp_path, monkeypatch):
+    path = tmp_path / "results.json"
+    rf = R.ResultsFile.open(path, suite="dev", n_routes=3)
+    rf.add(make_log("1"))
+    rf.add(make_log("2"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["results.json", R.make_record(make_log("1"))["save_name"],
+         R.make_record(make_log("2"))["save_name"]])
+    before = path.read_text()
+
+    def broken_replace(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(R.os, "replace", broken_replace)
+    with pytest.raises(OSError):
+        rf.add(make_log("3"))
+    assert path.read_text() == before  # the old file is intact
+    assert not [p for p in tmp_path.rglob("*.tmp")]
+
+
+def test_metric_info_is_written_per_route(tmp_path):
+    rf = R.ResultsFile.open(tmp_path / "results.json", suite="dev", n_routes=1)
+    rec = rf.add(make_log(yaw_rate=0.5, n=30))
+    info = json.loads((tmp_path / rec["save_name"] / "metric_info.json").read_text())
+    assert sorted(info, key=int) == [str(i) for i in range(30)]
+    tick = info["4"]
+    assert set(tick) == {"acceleration", "angular_velocity", "forward_vector", "right_vector",
+                         "location", "rotation"}
+    assert tick["angular_velocity"][2] == pytest.approx(math.degrees(0.5))  # deg/s as CARLA
+    assert tick["forward_vector"] == [1.0, 0.0, 0.0]
+    assert json.dumps(tick["right_vector"]) == "[0.0, 1.0, 0.0]"
+    assert len(tick["rotation"]) == 3  # [roll, pitch, yaw] in degrees
+
+
+def test_corrupt_file_names_the_path(tmp_path):
+    bad = tmp_path / "broken.json"
+    bad.write_text('{"_checkpoint": {"records": [')
+    with pytest.raises(R.ResultsError, match="broken.json: not valid JSON") as e:
+        R.load_results(bad)
+    assert "\n" not in str(e.value)
+    wrong = tmp_path / "wrong.json"
+    wrong.write_text("[1, 2]")
+    with pytest.raises(R.ResultsError, match="wrong.json: not a results file"):
+        R.load_results(wrong)
+    rec_bad = tmp_path / "rec.json"
+    rec_bad.write_text(json.dumps({"_checkpoint": {"records": [{"route_id": "x", "status": "P"}]}}))
+    with pytest.raises(R.ResultsError, match=r"rec.json: record 0 \(x\) lacks numeric scores"):
+        R.load_results(rec_bad)
+    with pytest.raises(R.ResultsError, match="missing.json: cannot be read"):
+        R.load_results(tmp_path / "missing.json")
+    with pytest.raises(R.ResultsError, match="broken.json"):
+        R.ResultsFile.open(bad, suite="dev", n_routes=1)
+
+
+def test_resume_refuses_another_run(tmp_path):
+    path = tmp_path / "results.json"
+    R.ResultsFile.open(path, suite="dev", n_routes=2, agent="expert")
+    with pytest.raises(R.ResultsError, match="another suite"):
+        R.ResultsFile.open(path, suite="bench2drive220", n_routes=2)
+    with pytest.raises(R.ResultsError, match="another agent"):
+        R.ResultsFile.open(path, suite="dev", n_routes=2, agent="eta_base")
+
+
+def test_global_record_as_the_leaderboard_computes_it():
+    # Two of three planned routes: DS 100 and 50; means over 3 (absent = 0), std divides by
+    # N - 1 = 2 but sums only present records: mean 50 -> sqrt((50^2 + 0^2) / 2) = 35.355.
+    a = R.make_record(make_log("1"))
+    b = R.make_record(make_log("2", events=[Event(3, EventKind.COLLISION_PEDESTRIAN, 0, 0)]))
+    gr = R.global_record([a, b], total_routes=3)
+    assert gr["scores_mean"]["score_composed"] == pytest.approx(50.0)
+    assert gr["scores_std_dev"]["score_composed"] == pytest.approx(35.355)
+    # 2 x 100 m at RC 100 = 0.2 km; one pedestrian collision -> 5 per km.
+    assert gr["infractions"]["collisions_pedestrian"] == pytest.approx(5.0)
+    assert gr["status"] == "Completed" and gr["meta"]["total_length"] == 200.0
+
+
+def test_simulation_crash_marks_the_entry_crashed(tmp_path):
+    rf = R.ResultsFile.open(tmp_path / "results.json", suite="dev", n_routes=1)
+    rf.add(make_log(termination=Termination.SIMULATION_CRASHED, n=10))
+    assert rf.data["entry_status"] == "Crashed" and rf.data["eligible"] is False
+    exc = rf.data["_checkpoint"]["global_record"]["meta"]["exceptions"]
+    assert exc == [["RouteScenario_7_rep0", 0, "Failed - Simulation crashed"]]
+
+
+def test_agent_setup_failure_is_a_record(tmp_path):
+    empty = EpisodeLog(route_id="9", scenario_type="Accident", scenario_index=1, town="T",
+                       weather=0, seed=1, agent="broken", route_length=80.0,
+                       termination=Termination.AGENT_SETUP_FAILED,
+                       trace={k: np.zeros(0) for k in TRACE_FIELDS})
+    rf = R.ResultsFile.open(tmp_path / "results.json", suite="dev", n_routes=1)
+    rec = rf.add(empty)
+    assert rec["status"] == "Failed - Agent couldn't be set up"
+    assert rec["scores"]["score_composed"] == 0.0
+    assert rec["eta_bench"]["comfort_b2d"] is None
+    assert os.path.exists(tmp_path / rec["save_name"] / "metric_info.json")
