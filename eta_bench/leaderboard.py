@@ -118,7 +118,10 @@ def load_groups(paths, n_routes: int | None = None, agents: Mapping[str, str] | 
             for r in records:
                 eta = r.get("eta_bench") or {}
                 agent = str(eta.get("agent") or meta.get("agent") or path.stem)
-                seed = str(eta.get("seed", parse_route_id(r["route_id"])[1]))
+                # A seed is one repetition of one run: runs in separate files are separate
+                # seeds; the env seed itself differs per route and cannot label a repetition.
+                rep = eta.get("seed_index", parse_route_id(r["route_id"])[1])
+                seed = f"{path}#rep{rep}"
                 by_seed.setdefault((agent, seed), []).append(r)
             if not records:
                 by_seed[(str(meta.get("agent") or path.stem), "0")] = []

@@ -128,7 +128,8 @@ def test_rows_of_our_files_have_the_json_keys(tmp_path):
     (row,) = rows
     assert REQUIRED_KEYS <= set(row) and set(row["abilities"]) == ABILITY_KEYS
     # Seed 0: DS 100, 100; seed 1: 100, 60 -> per-seed means 100 and 80 -> 90 +- 14.14.
-    assert row["seeds"] == 2 and row["seed_ids"] == ["0", "1"]
+    path = tmp_path / "results.json"
+    assert row["seeds"] == 2 and row["seed_ids"] == [f"{path}#rep0", f"{path}#rep1"]
     assert row["driving_score"] == pytest.approx(90.0)
     assert row["std"]["driving_score"] == pytest.approx(np.std([100, 80], ddof=1))
     assert row["success_rate"] == pytest.approx(75.0)

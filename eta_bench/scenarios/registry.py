@@ -46,7 +46,7 @@ class Range:
             return self.choices[int(rng.integers(len(self.choices)))]
         if isinstance(self.default, int) and isinstance(self.lo, int) and isinstance(self.hi, int):
             return int(rng.integers(self.lo, self.hi + 1))
-        return round(float(rng.uniform(self.lo, self.hi)), 1)
+        return round(float(rng.uniform(self.lo, self.hi)), 3)
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ class ScenarioType:
     name: str
     builder: Builder
     ranges: dict = field(default_factory=dict)  # param name -> Range
-    towns: tuple[str, ...] = ("default",)
+    towns: tuple[str, ...] = ("urban",)
     doc: str = ""
 
     @property
@@ -85,13 +85,15 @@ class ScenarioType:
 REGISTRY: dict[str, ScenarioType] = {}
 
 
-def scenario(name: str, towns: tuple[str, ...] = ("default",), **ranges: Range):
-    """Register a builder under its Bench2Drive type name."""
+def scenario(name: str, towns: tuple[str, ...] | None = None, **ranges: Range):
+    """Register a builder under its Bench2Drive type name. Its town (road layout family) is
+    named after its module unless given."""
 
     def deco(fn: Builder) -> Builder:
         if name in REGISTRY:
             raise ValueError(f"scenario type {name} registered twice")
-        REGISTRY[name] = ScenarioType(name, fn, dict(ranges), tuple(towns),
+        family = (fn.__module__.rsplit(".", 1)[-1],)
+        REGISTRY[name] = ScenarioType(name, fn, dict(ranges), tuple(towns or family),
                                       (fn.__doc__ or "").strip())
         return fn
 

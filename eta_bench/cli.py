@@ -1,0 +1,213 @@
+"""The eta-bench command line: each subcommand parses arguments and calls one library function."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")  # "dummy" makes highway-env render black
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A user error: printed as one line, exit code 2."""
+
+
+def _user_errors():
+    from eta_bench.agents.base import AgentError
+    from eta_bench.results import ResultsError
+    from eta_bench.runner import RunError
+    from eta_bench.scenarios.registry import ScenarioError
+
+    errs = [AgentError, ResultsError, RunError, ScenarioError, UsageError]
+    try:
+        from eta_bench.regress import BaselineError
+
+        errs.append(BaselineError)
+    except ImportError:
+        pass
+    return tuple(errs)
+
+
+# --- scenarios -------------------------------------------------------------------------------------
+
+def cmd_scenarios(a) -> int:
+    from eta_bench.scenarios import registry
+    from eta_bench.scenarios.suites import load_suite
+
+    if a.preview:
+        from eta_bench.scenarios.preview import preview
+
+        if not a.out:
+            raise UsageError("--preview needs --out FILE.png")
+        path = preview(a.preview, a.out, seconds=a.seconds)
+        print(path)
+        return 0
+    if a.suite:
+        suite = load_suite(a.suite)
+        rows = [{"route_id": r.route_id, "type": r.type, "abilities": list(registry.get(r.type).abilities),
+                 "town": r.town, "weather": r.weather, "seed": r.seed, "params": r.params}
+                for r in suite.routes]
+        if a.json:
+            print(json.dumps(rows, indent=1))
+        else:
+            print(f"{suite.name}: {len(rows)} routes ({suite.path})")
+            for r in rows:
+                print(f"  {r['route_id']:>6}  {r['type']:<42} {r['town']:<9} seed {r['seed']}")
+        return 0
+    types = registry.all_types()
+    rows = [{"type": n, "abilities": list(st.abilities),
+             "params": {k: rg.describe() for k, rg in st.ranges.items()}} for n, st in types.items()]
+    if a.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        for r in rows:
+            print(f"{r['type']:<42} {', '.join(r['abilities'])}")
+        print(f"{len(rows)} scenario types")
+    return 0
+
+
+# --- run -------------------------------------------------------------------------------------------
+
+def cmd_run(a) -> int:
+    from eta_bench.runner import RunConfig, run
+
+    out = a.out or os.path.join("runs", f"{os.path.splitext(os.path.basename(a.agent))[0]}_"
+                                        f"{os.path.splitext(os.path.basename(a.suite))[0]}")
+    routes = tuple(x for x in (a.routes or "").split(",") if x) or None
+    cfg = RunConfig(agent=a.agent, suite=a.suite, out=out, routes=routes, seeds=a.seeds,
+                    workers=a.workers, resume=a.resume, video=a.video, backend=a.backend,
+                    route_timeout=a.route_timeout, latency=a.latency, comfort_mode=a.comfort,
+                    progress=not a.quiet)
+    s = run(cfg)
+    print(f"{s.done}/{s.total} routes in {s.out}: DS {s.driving_score:.2f}, SR {s.success_rate:.1f} %, "
+          f"wall {s.wall_s:.1f} s, {s.sim_s / max(s.wall_s, 1e-9):.1f} simulated s per wall s"
+          + (f" ({s.skipped} resumed)" if s.skipped else ""))
+    print(f"results: {s.results}")
+    return 0
+
+
+# --- leaderboard and check -------------------------------------------------------------------------
+
+def cmd_leaderboard(a) -> int:
+    import warnings
+
+    from eta_bench.leaderboard import format_table, load_rows, plot_ds_vs_latency
+
+    for p in a.results:
+        if not os.path.exists(p):
+            raise UsageError(f"results not found: {p}")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rows = load_rows(a.results, n_routes=a.n_routes, comfort_mode=a.comfort)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    if not rows:
+        raise UsageError(f"no results found in {' '.join(a.results)}")
+    print(format_table(rows, a.format))
+    if a.plot:
+        print(f"plot: {plot_ds_vs_latency(rows, a.plot)}", file=sys.stderr)
+    return 0
+
+
+def cmd_check(a) -> int:
+    from eta_bench.regress import check, format_check_table, make_baseline, save_baseline
+
+    if not os.path.exists(a.results):
+        raise UsageError(f"results not found: {a.results}")
+    if a.write_baseline:
+        path = save_baseline(make_baseline([a.results], comfort_mode=a.comfort), a.baseline)
+        print(f"baseline written: {path}")
+        return 0
+    ok, rows = check([a.results], a.baseline)
+    print(format_check_table(rows))
+    print("regression check: " + ("PASS" if ok else "FAIL"))
+    return 0 if ok else 1
+
+
+# --- bench ------------------------------------------------------------------------------------------
+
+def cmd_bench(a) -> int:
+    if a.what == "sim":
+        from eta_bench.bench import bench_sim
+
+        res = bench_sim(ticks=a.ticks)
+    else:
+        raise UsageError(f"unknown benchmark '{a.what}'")
+    if a.json:
+        print(json.dumps(res, indent=2))
+    else:
+        for k, v in res.items():
+            print(f"{k:>28}: {v}")
+    return 0
+
+
+# --- parser -----------------------------------------------------------------------------------------
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="eta-bench", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    s = sub.add_parser("scenarios", help="list scenario types, or a suite's routes")
+    s.add_argument("--suite", help="suite name (scenarios/<name>.toml) or path")
+    s.add_argument("--json", action="store_true", help="machine-readable output")
+    s.add_argument("--preview", metavar="TYPE", help="picture of a route of this type's first frames")
+    s.add_argument("--out", help="PNG file for --preview")
+    s.add_argument("--seconds", type=float, default=3.0, help="span of the preview [s]")
+    s.set_defaults(fn=cmd_scenarios)
+
+    r = sub.add_parser("run", help="run an agent on a suite")
+    r.add_argument("--agent", required=True, help="built-in agent name or path of an agent .py file")
+    r.add_argument("--suite", default="bench2drive220", help="suite name or path")
+    r.add_argument("--routes", help="comma-separated route ids (default: all)")
+    r.add_argument("--seeds", type=int, default=1, help="repetitions per route [default 1]")
+    r.add_argument("--workers", type=int, default=1, help="parallel processes [default 1]")
+    r.add_argument("--out", help="output folder [default runs/<agent>_<suite>]")
+    r.add_argument("--resume", action="store_true", help="continue the run in --out")
+    r.add_argument("--video", action="store_true", help="write an MP4 per route")
+    r.add_argument("--backend", choices=("local", "ray"), default="local")
+    r.add_argument("--latency", default="off", help="off | measured | MS: controls take effect after it")
+    r.add_argument("--route-timeout", type=float, default=600.0, help="wall-clock limit per route [s]")
+    r.add_argument("--comfort", choices=("b2d", "physical"), default="b2d")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(fn=cmd_run)
+
+    lb = sub.add_parser("leaderboard", help="tables from results files or run folders")
+    lb.add_argument("results", nargs="+", help="results.json files or folders holding them")
+    lb.add_argument("--format", choices=("md", "csv", "latex", "json"), default="md")
+    lb.add_argument("--plot", help="PNG of DS against latency")
+    lb.add_argument("--n-routes", type=int, help="suite size for files that do not say it")
+    lb.add_argument("--comfort", choices=("b2d", "physical"), default="b2d")
+    lb.set_defaults(fn=cmd_leaderboard)
+
+    c = sub.add_parser("check", help="regression check of DS and ability scores against a baseline")
+    c.add_argument("--results", required=True, help="results.json or run folder")
+    c.add_argument("--baseline", required=True, help="baseline JSON (results/baseline/...)")
+    c.add_argument("--write-baseline", action="store_true", help="write the baseline from --results")
+    c.add_argument("--comfort", choices=("b2d", "physical"), default="b2d")
+    c.set_defaults(fn=cmd_check)
+
+    b = sub.add_parser("bench", help="speed benchmarks that print figures")
+    b.add_argument("what", choices=("sim",))
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--ticks", type=int, default=400)
+    b.set_defaults(fn=cmd_bench)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.fn(args) or 0)
+    except _user_errors() as exc:
+        print(f"eta-bench {args.cmd}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

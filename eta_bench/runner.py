@@ -1,0 +1,547 @@
+"""The closed-loop runner: routes x seeds through an agent, isolated, resumable, in parallel."""
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import multiprocessing as mp
+import os
+import signal
+import sys
+import time
+import traceback
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from eta_bench.record import DT, EpisodeLog, Termination, empty_trace
+from eta_bench.sim.world import RouteSpec
+
+SEED_STRIDE = 7919  # env seed of repetition k: route.seed + k * SEED_STRIDE
+WARMUP_TICKS = 10  # ticks left out of latency figures
+
+
+class RunError(ValueError):
+    """Bad input to a run; the message names the culprit."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One benchmark run. Saved, resolved, beside its results."""
+
+    agent: str  # built-in name or path of an agent file
+    suite: str  # suite name or path of a suite file
+    out: str  # output folder
+    routes: tuple[str, ...] | None = None  # a subset of route ids
+    seeds: int = 1  # repetitions of each route, with different env seeds
+    workers: int = 1  # parallel processes
+    resume: bool = False
+    video: bool = False
+    backend: str = "local"  # local | ray
+    route_timeout: float = 600.0  # [s] wall clock per route before the agent counts as hung
+    latency: str = "off"  # off | measured | <milliseconds>
+    comfort_mode: str = "b2d"  # b2d | physical, for the results' own comfort numbers
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.seeds < 1:
+            raise RunError(f"--seeds must be >= 1, got {self.seeds}")
+        if self.workers < 1:
+            raise RunError(f"--workers must be >= 1, got {self.workers}")
+        if self.backend not in ("local", "ray"):
+            raise RunError(f"--backend must be local or ray, got {self.backend!r}")
+        if self.comfort_mode not in ("b2d", "physical"):
+            raise RunError(f"comfort mode must be b2d or physical, got {self.comfort_mode!r}")
+        parse_latency(self.latency)
+
+
+def parse_latency(spec: str) -> float | str | None:
+    """'off' -> None, 'measured' -> 'measured', '50' -> 50.0 [ms]."""
+    if spec in (None, "off"):
+        return None
+    if spec == "measured":
+        return "measured"
+    try:
+        ms = float(spec)
+    except ValueError:
+        raise RunError(f"--latency must be off, measured or milliseconds, got {spec!r}") from None
+    if not (0.0 <= ms < 10_000.0):
+        raise RunError(f"--latency {spec}: milliseconds must be in [0, 10000)")
+    return ms
+
+
+def env_seed(route: RouteSpec, seed_index: int) -> int:
+    return int(route.seed + seed_index * SEED_STRIDE)
+
+
+# --- one route -----------------------------------------------------------------------------------
+
+class ControlDelay:
+    """Latency-aware closed loop: a control computed at tick t takes effect once the agent's
+    latency has elapsed in simulated time; the previous control holds meanwhile."""
+
+    def __init__(self):
+        self.pending: list[tuple[float, np.ndarray]] = []  # (time it takes effect [s], control)
+        self.current = np.zeros(2)
+
+    def push(self, t: float, latency_ms: float, control: np.ndarray) -> np.ndarray:
+        """Queue the control computed at sim time t; returns the control to apply at t."""
+        self.pending.append((t + latency_ms / 1000.0, control))
+        while self.pending and self.pending[0][0] <= t + 1e-9:
+            self.current = self.pending.pop(0)[1]
+        return self.current
+
+
+def delay_ticks(latency_ms: float) -> int:
+    """How many ticks a control computed now waits before it applies."""
+    return int(math.ceil(latency_ms / 1000.0 / DT - 1e-9))
+
+
+def _check_control(c) -> np.ndarray:
+    a = np.asarray(c, dtype=float).reshape(-1)
+    if a.shape != (2,):
+        raise ValueError(f"agent returned a control of shape {a.shape}, expected (2,)")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"agent returned a non-finite control {a.tolist()}")
+    if np.any(np.abs(a) > 1.0 + 1e-6):
+        raise ValueError(f"agent returned an out-of-range control {a.tolist()} (must be in [-1, 1])")
+    return a
+
+
+def run_route(agent, route: RouteSpec, seed_index: int = 0, latency: str = "off",
+              video_path: str | None = None) -> EpisodeLog:
+    """Drive one route with an agent; failures become records, never exceptions."""
+    from eta_bench.scenarios.gym import make_env
+
+    try:
+        env = make_env(route)
+        env.reset(seed=env_seed(route, seed_index))
+    except Exception as exc:  # the scenario itself could not be built
+        return _failed_log(route, seed_index, getattr(agent, "name", "agent"),
+                           Termination.SIMULATION_CRASHED, f"{type(exc).__name__}: {exc}")
+    name = getattr(agent, "name", "agent")
+    try:
+        agent.reset(route)
+    except Exception as exc:
+        return env.episode_log(name, Termination.AGENT_SETUP_FAILED, _one_line(exc))
+    lat = parse_latency(latency)
+    delay = ControlDelay()
+    sensors = tuple(getattr(agent, "sensors", ()))
+    privileged = bool(getattr(agent, "privileged", False))
+    times: list[float] = []
+    video = _Video(video_path, env) if video_path else None
+    term, detail = None, ""
+    try:
+        while env.termination is None:
+            obs = env.observation(sensors, privileged)
+            t0 = time.perf_counter()
+            try:
+                ctrl = _check_control(agent.act(obs))
+            except Exception as exc:
+                term, detail = Termination.AGENT_CRASHED, _one_line(exc)
+                break
+            dt_ms = 1000.0 * (time.perf_counter() - t0)
+            times.append(dt_ms)
+            if lat is not None:
+                ms = _critical_ms(agent, dt_ms) if lat == "measured" else lat
+                ctrl = delay.push(obs.time, ms, ctrl)
+            env.tick(ctrl)
+            if video is not None:
+                video.frame(agent)
+    except Exception as exc:
+        term, detail = Termination.SIMULATION_CRASHED, _one_line(exc)
+    finally:
+        if video is not None:
+            video.close()
+    extra = {"latency": _latency_figures(agent, times, latency)}
+    return env.episode_log(name, term, detail, extra)
+
+
+def _critical_ms(agent, wall_ms: float) -> float:
+    """An agent that times its own critical path says so; otherwise the act() wall time."""
+    fn = getattr(agent, "last_latency_ms", None)
+    v = fn() if callable(fn) else None
+    return float(v) if v is not None else wall_ms
+
+
+def _latency_figures(agent, times: list[float], mode: str) -> dict:
+    t = np.array(times[WARMUP_TICKS:] if len(times) > WARMUP_TICKS else times)
+    out = {"mode": mode, "act_median_ms": float(np.median(t)) if t.size else None,
+           "act_p95_ms": float(np.percentile(t, 95)) if t.size else None}
+    info = agent.info() if callable(getattr(agent, "info", None)) else {}
+    out.update(info or {})
+    out.setdefault("median_ms", out["act_median_ms"])
+    out.setdefault("p95_ms", out["act_p95_ms"])
+    out["mean_ms"] = out["median_ms"]
+    return out
+
+
+def _one_line(exc: BaseException) -> str:
+    tb = traceback.extract_tb(exc.__traceback__)
+    where = f" at {Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else ""
+    return f"{type(exc).__name__}: {exc}{where}".replace("\n", " ")[:500]
+
+
+def _failed_log(route: RouteSpec, seed_index: int, agent: str, term: Termination,
+                detail: str) -> EpisodeLog:
+    """A record for a route whose run produced nothing (hung agent, broken scenario)."""
+    length = 0.0
+    try:
+        from eta_bench.scenarios.gym import make_env
+
+        env = make_env(route)
+        env.reset(seed=env_seed(route, seed_index))
+        length = float(env.world.route.length)
+    except Exception:
+        pass
+    return EpisodeLog(route_id=route.route_id, scenario_type=route.type, scenario_index=route.index,
+                      town=route.town, weather=route.weather, seed=env_seed(route, seed_index),
+                      agent=agent, route_length=length, termination=term, trace=empty_trace(),
+                      events=(), detail=detail)
+
+
+class _Video:
+    """Front camera and bird's-eye view side by side, with route, predicted path and events."""
+
+    def __init__(self, path: str, env):
+        import cv2
+
+        self.cv2, self.env, self.path = cv2, env, path
+        cam, bev = env.camera.cfg, env.bev.cfg
+        self.h = max(cam.height * 2, bev.height)
+        self.w = cam.width * 2 + bev.width
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = path + ".tmp.mp4"
+        self.writer = cv2.VideoWriter(self.tmp, cv2.VideoWriter_fourcc(*"mp4v"), 20, (self.w, self.h))
+        self.banner: list[tuple[int, str]] = []
+        self.n_events = 0
+
+    def frame(self, agent) -> None:
+        from eta_bench.sim.bev import draw_path
+        from eta_bench.sim.camera import project
+
+        cv2, env = self.cv2, self.env
+        e = env.world.ego
+        pose = (float(e.position[0]), float(e.position[1]), float(e.heading))
+        cam = env.render_camera()
+        bev = env.render_bev()
+        route = env.world.route
+        i = int(env.monitor.progress_idx)
+        draw_path(bev, env.bev.cfg, pose, route.points[i:i + 80], (0, 120, 255), thickness=2)
+        path = getattr(agent, "predicted_path", None)
+        if path is not None and len(path):
+            p = np.asarray(path, dtype=float)[:, :2]
+            c, s = np.cos(pose[2]), np.sin(pose[2])
+            world = np.stack([pose[0] + p[:, 0] * c - p[:, 1] * s, pose[1] + p[:, 0] * s + p[:, 1] * c], 1)
+            draw_path(bev, env.bev.cfg, pose, world, (255, 0, 255), thickness=1, dots=True)
+            uv, depth = project(env.camera.cfg, pose[0], pose[1], pose[2], world)
+            for (u, v), d in zip(uv, depth):
+                if d > 0.5 and 0 <= u < cam.shape[1] and 0 <= v < cam.shape[0]:
+                    cv2.circle(cam, (int(u), int(v)), 2, (255, 0, 255), -1)
+        cam = cv2.resize(cam, (cam.shape[1] * 2, cam.shape[0] * 2), interpolation=cv2.INTER_NEAREST)
+        canvas = np.zeros((self.h, self.w, 3), np.uint8)
+        canvas[:cam.shape[0], :cam.shape[1]] = cam
+        canvas[:bev.shape[0], cam.shape[1]:cam.shape[1] + bev.shape[1]] = bev
+        events = env.monitor.events
+        for ev in events[self.n_events:]:
+            self.banner.append((env.world.tick, ev.kind.value))
+        self.n_events = len(events)
+        self.banner = [(t, k) for t, k in self.banner if env.world.tick - t < 40]
+        y = cam.shape[0] + 18
+        cv2.putText(canvas, f"t={env.world.time:5.1f}s v={e.speed:4.1f}m/s", (6, y),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1)
+        for t, k in self.banner:
+            y += 16
+            cv2.putText(canvas, f"! {k}", (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 60, 60), 1)
+        self.writer.write(cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
+
+    def close(self) -> None:
+        self.writer.release()
+        if os.path.exists(self.tmp):
+            os.replace(self.tmp, self.path)
+
+
+# --- workers ------------------------------------------------------------------------------------
+
+def _worker_main(conn, agent_spec: str, latency: str) -> None:
+    """A worker process: loads the agent once, then runs the routes it is sent."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except Exception:
+        pass
+    from eta_bench.agents.base import load_agent
+
+    try:
+        agent = load_agent(agent_spec)
+        err = None
+    except Exception as exc:
+        agent, err = None, _one_line(exc)
+    while True:
+        msg = conn.recv()
+        if msg is None:
+            break
+        route_d, seed_index, video_path = msg
+        route = RouteSpec(**route_d)
+        if agent is None:
+            log = _failed_log(route, seed_index, agent_spec, Termination.AGENT_SETUP_FAILED, err)
+        else:
+            log = run_route(agent, route, seed_index, latency, video_path)
+        conn.send(log.to_dict())
+    if agent is not None:
+        agent.close()
+
+
+@dataclass
+class _Slot:
+    proc: object = None
+    conn: object = None
+    task: tuple | None = None
+    started: float = 0.0
+
+
+def _start_worker(ctx, agent_spec: str, latency: str) -> _Slot:
+    parent, child = ctx.Pipe()
+    p = ctx.Process(target=_worker_main, args=(child, agent_spec, latency), daemon=True)
+    p.start()
+    child.close()
+    return _Slot(proc=p, conn=parent)
+
+
+def iter_local(tasks: list[tuple[RouteSpec, int, str | None]], cfg: RunConfig, agent_name: str):
+    """Run tasks in worker processes; yields (route, seed_index, EpisodeLog) as they finish.
+    A route whose worker outlives the wall-clock limit becomes an agent-crashed record."""
+    ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+    queue = list(tasks)
+    slots = [_start_worker(ctx, cfg.agent, cfg.latency) for _ in range(min(cfg.workers, len(queue)))]
+    try:
+        while queue or any(s.task for s in slots):
+            for i, s in enumerate(slots):
+                if s.task is None and queue:
+                    route, k, video = queue.pop(0)
+                    s.task, s.started = (route, k), time.monotonic()
+                    s.conn.send((route.to_dict(), k, video))
+            for i, s in enumerate(slots):
+                if s.task is None:
+                    continue
+                route, k = s.task
+                if s.conn.poll(0.01):
+                    try:
+                        log = EpisodeLog.from_dict(s.conn.recv())
+                    except (EOFError, OSError):
+                        log = _failed_log(route, k, agent_name, Termination.AGENT_CRASHED,
+                                          "worker process died")
+                        slots[i] = _replace(ctx, s, cfg)
+                    slots[i].task = None
+                    yield route, k, log
+                elif not s.proc.is_alive() or time.monotonic() - s.started > cfg.route_timeout:
+                    why = ("agent exceeded the per-route wall-clock limit of "
+                           f"{cfg.route_timeout:.0f} s" if s.proc.is_alive() else "worker process died")
+                    slots[i] = _replace(ctx, s, cfg)
+                    yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED, why)
+    finally:
+        for s in slots:
+            _stop(s)
+
+
+def _replace(ctx, s: _Slot, cfg: RunConfig) -> _Slot:
+    _stop(s, kill=True)
+    return _start_worker(ctx, cfg.agent, cfg.latency)
+
+
+def _stop(s: _Slot, kill: bool = False) -> None:
+    try:
+        if not kill and s.proc.is_alive():
+            s.conn.send(None)
+            s.proc.join(timeout=5)
+    except (OSError, BrokenPipeError):
+        pass
+    if s.proc.is_alive():
+        s.proc.kill()
+        s.proc.join(timeout=5)
+
+
+def _ray_task(agent_spec: str, route_d: dict, seed_index: int, latency: str, video: str | None):
+    from eta_bench.agents.base import load_agent
+
+    route = RouteSpec(**route_d)
+    try:
+        agent = load_agent(agent_spec)
+    except Exception as exc:
+        return _failed_log(route, seed_index, agent_spec, Termination.AGENT_SETUP_FAILED,
+                           _one_line(exc)).to_dict()
+    try:
+        return run_route(agent, route, seed_index, latency, video).to_dict()
+    finally:
+        agent.close()
+
+
+def iter_ray(tasks, cfg: RunConfig, agent_name: str):
+    """The same routes as Ray tasks on the Ray cluster this process is connected to (or a local
+    one started here). A task past the wall-clock limit is cancelled and counts as crashed."""
+    try:
+        import ray
+    except ImportError:
+        raise RunError("--backend ray needs Ray: pip install 'eta-bench[ray]'") from None
+    if not ray.is_initialized():
+        ray.init(num_cpus=cfg.workers, include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
+    pending = {}
+    for route, k, video in tasks:
+        ref = remote.remote(cfg.agent, route.to_dict(), k, cfg.latency, video)
+        pending[ref] = (route, k, None)
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+        now = time.monotonic()
+        for ref, (route, k, started) in list(pending.items()):
+            if ref in done:
+                continue
+            if started is None:
+                pending[ref] = (route, k, now)  # counted from when the driver first waits on it
+            elif now - started > cfg.route_timeout + 60.0 * len(pending) / max(cfg.workers, 1):
+                ray.cancel(ref, force=True)
+                del pending[ref]
+                yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED,
+                                            "Ray task exceeded the wall-clock limit")
+        for ref in done:
+            route, k, _ = pending.pop(ref)
+            try:
+                log = EpisodeLog.from_dict(ray.get(ref))
+            except Exception as exc:
+                log = _failed_log(route, k, agent_name, Termination.AGENT_CRASHED, _one_line(exc))
+            yield route, k, log
+
+
+# --- the run ------------------------------------------------------------------------------------
+
+@dataclass
+class RunSummary:
+    out: str
+    results: str
+    done: int
+    total: int
+    skipped: int
+    driving_score: float
+    success_rate: float
+    wall_s: float
+    sim_s: float
+    records: list = field(default_factory=list)
+
+
+def save_log(log: EpisodeLog, out: Path, seed_index: int) -> Path:
+    path = out / "logs" / f"{log.route_id}_rep{seed_index}.json.gz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    with gzip.open(tmp, "wt") as f:
+        json.dump(log.to_dict(), f)
+    os.replace(tmp, path)
+    return path
+
+
+def load_log(path: str | Path) -> EpisodeLog:
+    with gzip.open(path, "rt") as f:
+        return EpisodeLog.from_dict(json.load(f))
+
+
+def run(cfg: RunConfig) -> RunSummary:
+    """Run a suite with an agent; results are written route by route (atomically)."""
+    from eta_bench.agents.base import AgentError, load_agent
+    from eta_bench.results import ResultsError, ResultsFile
+    from eta_bench.scenarios.suites import load_suite
+
+    suite = load_suite(cfg.suite)
+    if cfg.routes:
+        suite = suite.select(list(cfg.routes))
+    try:
+        probe = load_agent(cfg.agent)  # fail early, in this process, on a bad agent
+    except AgentError:
+        raise
+    agent_name = probe.name
+    sensors = list(getattr(probe, "sensors", ()))
+    probe.close()
+    out = Path(cfg.out)
+    results_path = out / "results.json"
+    if results_path.exists() and not cfg.resume:
+        raise RunError(f"{results_path} exists: pass --resume to continue that run, or choose another --out")
+    resolved = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
+    resolved["agent_name"] = agent_name
+    try:
+        rf = ResultsFile.open(results_path, suite=suite.name, n_routes=len(suite), n_seeds=cfg.seeds,
+                              agent=agent_name, config=_run_identity(resolved), sensors=sensors,
+                              comfort_mode=cfg.comfort_mode)
+    except ResultsError:
+        raise
+    (out / "config.json").write_text(json.dumps(resolved, indent=2))
+    done = rf.done_keys()
+    tasks = []
+    for route in suite.routes:
+        for k in range(cfg.seeds):
+            if (route.route_id, env_seed(route, k)) in done:
+                continue
+            video = str(out / "videos" / f"{route.route_id}_rep{k}.mp4") if cfg.video else None
+            tasks.append((route, k, video))
+    skipped = len(suite) * cfg.seeds - len(tasks)
+    it = iter_ray(tasks, cfg, agent_name) if cfg.backend == "ray" else iter_local(tasks, cfg, agent_name)
+    t0 = time.perf_counter()
+    sim_s = 0.0
+    bar = _progress(len(suite) * cfg.seeds, skipped, cfg.progress)
+    for route, k, log in it:
+        save_log(log, out, k)
+        rf.add(log, seed_index=k)
+        sim_s += log.duration_game
+        bar.update(rf)
+    bar.close()
+    rf.data = _sorted(rf.data, suite, cfg.seeds)
+    rf.write()
+    gr = rf.data["_checkpoint"]["global_record"]
+    from eta_bench.metrics.suite import suite_scores
+
+    score = suite_scores(rf.records, len(suite) * cfg.seeds, comfort_mode=cfg.comfort_mode)
+    return RunSummary(out=str(out), results=str(results_path), done=len(rf.records),
+                      total=len(suite) * cfg.seeds, skipped=skipped,
+                      driving_score=float(gr.get("scores_mean", {}).get("score_composed", 0.0)),
+                      success_rate=float(score.success_rate), wall_s=time.perf_counter() - t0,
+                      sim_s=sim_s, records=rf.records)
+
+
+def _run_identity(resolved: dict) -> dict:
+    """What must match for --resume to continue a run (not workers, backend or progress)."""
+    keys = ("agent", "suite", "routes", "seeds", "latency", "comfort_mode")
+    return {k: resolved[k] for k in keys}
+
+
+def _sorted(data: dict, suite, seeds: int) -> dict:
+    from eta_bench.results import record_key, refresh
+
+    order = {(r.route_id, env_seed(r, k)): i * seeds + k for i, r in enumerate(suite.routes)
+             for k in range(seeds)}
+    recs = sorted(data["_checkpoint"]["records"], key=lambda r: order.get(record_key(r), 1 << 30))
+    return refresh({**data, "_checkpoint": {**data["_checkpoint"], "records": recs}})
+
+
+class _progress:
+    """tqdm bar with routes done, ETA and the running DS / SR."""
+
+    def __init__(self, total: int, initial: int, enabled: bool):
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=initial, unit="route", dynamic_ncols=True,
+                            file=sys.stderr)
+
+    def update(self, rf) -> None:
+        if self.bar is None:
+            return
+        recs = rf.records
+        ds = np.mean([r["scores"]["score_composed"] for r in recs]) if recs else 0.0
+        sr = 100.0 * np.mean([bool((r.get("eta_bench") or {}).get("success")) for r in recs]) if recs else 0.0
+        self.bar.set_postfix_str(f"DS {ds:.1f} SR {sr:.0f}%")
+        self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
