@@ -24,6 +24,35 @@ HEIGHTS = {"vehicle": 1.5, "emergency": 2.2, "parked": 1.5, "cone": 0.8, "debris
            "pedestrian": 1.8, "bicycle": 1.6, "door": 1.2, "accident": 1.5, "ego": 1.5}
 
 
+def local_lane_index(vehicle):
+    """The closest lane among the vehicle's current road, its neighbours and the roads that
+    follow it; highway-env's own lookup scans every lane of the map for every vehicle every
+    tick (the cost that grows with the map). Falls back to the full scan when the vehicle is
+    far from all of those (off the road, or just placed)."""
+    road = vehicle.road
+    net = road.network
+    cur = vehicle.lane_index
+    if cur is None:
+        return net.get_closest_lane_index(vehicle.position, vehicle.heading)
+    a, b, _ = cur
+    cands = [(a, b, i) for i in range(len(net.graph[a][b]))]
+    for c, lanes in net.graph.get(b, {}).items():
+        cands += [(b, c, i) for i in range(len(lanes))]
+    best, best_d = None, np.inf
+    for li in cands:
+        d = net.get_lane(li).distance_with_heading(vehicle.position, vehicle.heading)
+        if d < best_d:
+            best, best_d = li, d
+    if best_d > 4.0:
+        return net.get_closest_lane_index(vehicle.position, vehicle.heading)
+    return best
+
+
+def _update_lane(vehicle) -> None:
+    vehicle.lane_index = local_lane_index(vehicle)
+    vehicle.lane = vehicle.road.network.get_lane(vehicle.lane_index)
+
+
 class EgoVehicle(Vehicle):
     """The agent's car: highway-env's kinematic bicycle; collisions are ours to record."""
 
@@ -38,6 +67,10 @@ class EgoVehicle(Vehicle):
     def step(self, dt: float) -> None:
         super().step(dt)
         self.speed = max(self.speed, 0.0)  # braking never reverses the car
+
+    def on_state_update(self) -> None:
+        if self.road:
+            _update_lane(self)
 
 
 class TrafficCar(IDMVehicle):
@@ -73,6 +106,10 @@ class TrafficCar(IDMVehicle):
     def step(self, dt: float) -> None:
         super().step(dt)
         self.speed = max(self.speed, 0.0)
+
+    def on_state_update(self) -> None:
+        if self.road:
+            _update_lane(self)
 
 
 class EmergencyVehicle(TrafficCar):

@@ -1,0 +1,115 @@
+"""Speed benchmarks that print figures (targets are checked by reading them, not in tests)."""
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+
+TYPICAL = "SignalizedJunctionLeftTurnEnterFlow"  # a signalised junction with two traffic flows
+
+
+def _typical_env(route_type: str):
+    from eta_bench.scenarios.gym import make_type_env
+
+    env = make_type_env(route_type, seed=3)
+    env.reset(seed=3)
+    # Both sides of the comparison simulate the same vehicles: no flow spawns new ones.
+    env.world.flows.clear()
+    return env
+
+
+def _stock_road(env):
+    """The same scene in stock highway-env: IDMVehicle traffic, a plain Vehicle as ego."""
+    from highway_env.road.road import Road
+    from highway_env.vehicle.behavior import IDMVehicle
+    from highway_env.vehicle.kinematics import Vehicle
+
+    w = env.world
+    road = Road(network=w.layout.network, np_random=np.random.RandomState(3),
+                road_objects=list(w.road.objects), neighbour_vehicles_connected_lanes=True)
+    ego = Vehicle(road, w.ego.position.copy(), w.ego.heading, w.ego.speed)
+    ego.act({"acceleration": 1.0, "steering": 0.0})
+    road.vehicles = [ego] + [IDMVehicle.create_from(v) for v in w.road.vehicles if v is not w.ego]
+    return road
+
+
+def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
+    """Harness ticks/s with the camera on vs highway-env's raw ticks/s on the same scene, the
+    camera's ms per frame vs highway-env's own render at the same size.
+    Each figure is the best of three repeats, measured side by side in this one process."""
+    from highway_env.envs.common.abstract import AbstractEnv
+
+    from eta_bench.agents.cruise import CruiseAgent
+    from eta_bench.record import DT
+
+    agent = CruiseAgent()
+
+    def harness() -> float:
+        env = _typical_env(route_type)
+        t0 = time.perf_counter()
+        n = 0
+        while n < ticks:
+            obs = env.observation(("camera",), privileged=True)
+            env.tick(agent.act(obs))
+            n += 1
+        return n / (time.perf_counter() - t0)
+
+    def raw() -> float:
+        road = _stock_road(_typical_env(route_type))
+        t0 = time.perf_counter()
+        for _ in range(ticks):
+            road.act()
+            road.step(DT)
+        return ticks / (time.perf_counter() - t0)
+
+    def camera_ms() -> float:
+        env = _typical_env(route_type)
+        for _ in range(40):
+            env.tick([0.3, 0.0])
+        scene = env.world.scene()
+        e = env.world.ego
+        t0 = time.perf_counter()
+        for _ in range(ticks):
+            env.camera.render(scene, float(e.position[0]), float(e.position[1]), float(e.heading))
+        return 1000.0 * (time.perf_counter() - t0) / ticks
+
+    def highway_render_ms() -> float:
+        env = _typical_env(route_type)
+        for _ in range(40):
+            env.tick([0.3, 0.0])
+        cam = env.camera.cfg
+        env.config.update(screen_width=cam.width, screen_height=cam.height, offscreen_rendering=True)
+        env.render_mode = "rgb_array"
+        AbstractEnv.render(env)  # creates highway-env's viewer
+        n = max(ticks // 4, 25)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            img = AbstractEnv.render(env)
+        ms = 1000.0 * (time.perf_counter() - t0) / n
+        env.close()
+        assert img is not None and img.shape[:2] == (cam.height, cam.width)
+        return ms
+
+    h = max(harness() for _ in range(3))
+    r = max(raw() for _ in range(3))
+    c = min(camera_ms() for _ in range(3))
+    hr = min(highway_render_ms() for _ in range(3))
+    env = _typical_env(route_type)
+    return {
+        "route_type": route_type,
+        "vehicles": len(env.road.vehicles),
+        "ticks": ticks,
+        "harness_ticks_per_s": round(h, 1),
+        "raw_ticks_per_s": round(r, 1),
+        "harness_vs_raw": round(h / r, 3),
+        "camera_ms": round(c, 3),
+        "highway_env_render_ms": round(hr, 3),
+        "camera_speedup_vs_highway_env_render": round(hr / c, 2),
+        "camera_size": [env.camera.cfg.width, env.camera.cfg.height],
+        "note": "best of 3 repeats each, one process, one core; raw = stock highway-env "
+                "vehicles (IDMVehicle, Vehicle) on the same road and actors, no camera, no events",
+        "numpy": np.__version__,
+    }
