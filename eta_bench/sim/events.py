@@ -222,7 +222,7 @@ class EventMonitor:
             d = ego.position - ev.position
             fe = np.array([np.cos(ev.heading), np.sin(ev.heading)])
             ahead = float(np.dot(d, fe))
-            lateral = abs(float(np.cross(fe, d)))
+            lateral = abs(float(fe[0] * d[1] - fe[1] * d[0]))
             if 0 < ahead < EV_BLOCK_AHEAD and lateral < 2.0 and np.dot(f, fe) > 0.5:
                 self.ev_block[ev.actor_id] = self.ev_block.get(ev.actor_id, 0.0) + DT
                 if self.ev_block[ev.actor_id] > EV_BLOCK_S:

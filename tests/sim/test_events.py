@@ -1,0 +1,196 @@
+"""Known-answer tests of every event detector on small hand-built scenes."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eta_bench.record import EventKind, Termination
+from eta_bench.sim import actors as ac
+from eta_bench.sim import roads
+from eta_bench.sim.env import EtaEnv
+from eta_bench.sim.events import BLOCKED_S, TICK_CAP
+from eta_bench.sim.world import Leg, RouteSpec, World
+
+LANE = ("a", "b", 0)
+
+
+def scene(extra=None, length=200.0, n_back=0, v0=0.0, start=5.0):
+    """A straight one-lane road along +x; the route runs from s=start to length-5."""
+
+    def build(params, rng):
+        w = World(roads.straight_road(length, 1, n_back, 13.9), rng)
+        w.set_route([Leg(LANE, start, length - 5.0)])
+        w.spawn_ego(speed=v0)
+        if extra:
+            extra(w)
+        return w
+
+    return build
+
+
+def make(build, **config) -> EtaEnv:
+    env = EtaEnv(RouteSpec("t", "Test"), build, config=config or None)
+    env.reset(seed=0)
+    return env
+
+
+def drive(env, speed_of, steer_of=lambda env: 0.0, max_ticks=5000):
+    """Drive with a P speed controller to speed_of(env) [m/s] and steering steer_of(env)."""
+    while env.termination is None and env.world.tick < max_ticks:
+        v = env.world.ego.speed
+        acc = np.clip((speed_of(env) - v) / 2.0, -1.0, 1.0)
+        env.tick([acc, steer_of(env)])
+    return env.episode_log("test")
+
+
+def kinds(log):
+    return [e.kind for e in log.events]
+
+
+def test_clean_drive_reaches_without_events():
+    log = drive(make(scene()), lambda env: 10.0)
+    assert log.termination == Termination.REACHED
+    assert kinds(log) == []
+    assert log.trace["progress"][-1] == pytest.approx(log.route_length, abs=1.0)
+
+
+def _light(state):
+    def extra(w):
+        w.add_light([(LANE, 60.0)], state_override=lambda t: state)
+    return extra
+
+
+def test_driving_through_a_red_light_is_one_infraction():
+    log = drive(make(scene(_light("red"))), lambda env: 10.0)
+    assert kinds(log) == [EventKind.RED_LIGHT]
+    # The rear crossed the line (s = 60): the event's ego position is just past it
+    # (x = s + half the car's length, within one tick of 0.5 m).
+    assert log.events[0].x == pytest.approx(60.0 + 2.5, abs=0.6)
+
+
+def test_green_light_is_no_infraction():
+    log = drive(make(scene(_light("green"))), lambda env: 10.0)
+    assert kinds(log) == []
+
+
+def _stop(w):
+    w.add_stop_sign(LANE, 60.0)
+
+
+def test_rolling_through_a_stop_sign_is_an_infraction():
+    log = drive(make(scene(_stop)), lambda env: 5.0)
+    assert kinds(log) == [EventKind.STOP_SIGN]
+
+
+def test_a_full_stop_at_the_stop_sign_is_none():
+    stopped = {"t": 0.0}
+
+    def speed(env):
+        front = env.world.ego.position[0] + 2.5
+        if front < 58.5 and stopped["t"] == 0.0:
+            return 6.0 if front < 50 else 1.0
+        stopped["t"] += 0.05
+        return 0.0 if stopped["t"] < 1.5 else 8.0
+
+    log = drive(make(scene(_stop)), speed)
+    assert kinds(log) == [] and log.termination == Termination.REACHED
+
+
+def test_hitting_a_parked_car_counts_once_as_a_vehicle_collision():
+    def extra(w):
+        w.add_prop_on_lane("parked", LANE, 60.0)
+
+    log = drive(make(scene(extra)), lambda env: 8.0)
+    # The ego passes through the parked car over many ticks: one event (same actor in 5 s).
+    assert kinds(log) == [EventKind.COLLISION_VEHICLE]
+    assert log.events[0].other_kind == "parked"
+    assert log.termination == Termination.REACHED  # Bench2Drive keeps driving
+
+
+def test_hitting_a_cone_is_a_layout_collision():
+    log = drive(make(scene(lambda w: w.add_prop_on_lane("cone", LANE, 60.0))), lambda env: 8.0)
+    assert kinds(log) == [EventKind.COLLISION_LAYOUT]
+
+
+def test_hitting_a_pedestrian():
+    def extra(w):
+        p = w.layout.lane(LANE).position(60.0, 0.0)
+        w.add_walker([p, p + np.array([0.0, 0.01])], 0.0, "pedestrian")
+
+    log = drive(make(scene(extra)), lambda env: 8.0)
+    assert kinds(log) == [EventKind.COLLISION_PEDESTRIAN]
+
+
+def test_a_collision_while_standing_still_is_not_counted():
+    def extra(w):
+        p = w.ego.position
+        # A pedestrian walks into the standing ego from its right.
+        w.add_walker([p + np.array([0.0, 6.0]), p + np.array([0.0, -6.0])], 1.5, "pedestrian")
+
+    env = make(scene(extra))
+    for _ in range(200):
+        env.tick([-1.0, 0.0])
+    assert env.monitor.events == []
+
+
+def test_leaving_the_road_is_driving_outside_route_lanes_then_deviation():
+    def steer(env):
+        return 0.25 if env.world.ego.position[0] > 40 else 0.0
+
+    log = drive(make(scene()), lambda env: 8.0, steer)
+    off = log.trace["off_route"]
+    assert off[:50].sum() == 0 and off.sum() > 10
+    assert log.termination == Termination.ROUTE_DEVIATION
+    assert kinds(log)[-1] == EventKind.ROUTE_DEVIATION
+
+
+def test_standing_still_for_61_s_is_blocked():
+    env = make(scene())
+    log = drive(env, lambda env: 0.0)
+    assert log.termination == Termination.BLOCKED
+    # Blocked once standing > 60 s: the tick after 1200 ticks of standing.
+    assert log.ticks == int(BLOCKED_S * 20) + 1
+    assert kinds(log) == [EventKind.BLOCKED]
+
+
+def test_the_tick_cap_ends_the_route():
+    # 0.5 m/s is not "blocked" (>= 0.1 m/s) and far too slow for a 200 m route.
+    log = drive(make(scene(), time_limit=1e9), lambda env: 0.5)
+    assert log.termination == Termination.TICK_RUNTIME
+    assert log.ticks == TICK_CAP
+
+
+def test_route_timeout():
+    log = drive(make(scene(), time_limit=10.0), lambda env: 0.5)
+    assert log.termination == Termination.ROUTE_TIMEOUT and log.ticks == 200
+
+
+def test_blocking_an_emergency_vehicle_is_a_failure_to_yield():
+    def extra(w):
+        ev = w.add_car(LANE, 0.0, 15.0, target_speed=20.0, cls=ac.EmergencyVehicle)
+        ev.enable_lane_change = False
+
+    env = make(scene(extra, length=300.0, start=40.0, v0=8.0))
+    log = drive(env, lambda env: 8.0)
+    assert kinds(log).count(EventKind.YIELD_EMERGENCY) == 1
+
+
+def test_scenario_timeout():
+    def extra(w):
+        w.scenario_zone = (10.0, 50.0)
+        w.scenario_timeout = 5.0
+
+    def speed(env):  # drive into the zone, wait there 8 s, then go on
+        return 0.0 if 20.0 < env.monitor.progress and env.world.time < 14.0 else 8.0
+
+    log = drive(make(scene(extra)), speed)
+    assert kinds(log) == [EventKind.SCENARIO_TIMEOUT]
+    assert log.termination == Termination.REACHED
+
+
+def test_speed_never_goes_negative():
+    env = make(scene(v0=5.0))
+    for _ in range(100):
+        env.tick([-1.0, 0.0])
+    assert env.world.ego.speed == 0.0
+    assert np.all(env.episode_log("t").trace["speed"] >= 0.0)
