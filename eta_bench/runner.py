@@ -122,7 +122,8 @@ def run_route(agent, route: RouteSpec, seed_index: int = 0, latency: str = "off"
                            Termination.SIMULATION_CRASHED, f"{type(exc).__name__}: {exc}")
     name = getattr(agent, "name", "agent")
     try:
-        agent.reset(route)
+        if callable(getattr(agent, "reset", None)):
+            agent.reset(route)
     except Exception as exc:
         return env.episode_log(name, Termination.AGENT_SETUP_FAILED, _one_line(exc))
     lat = parse_latency(latency)
@@ -175,6 +176,12 @@ def _latency_figures(agent, times: list[float], mode: str) -> dict:
     out.setdefault("p95_ms", out["act_p95_ms"])
     out["mean_ms"] = out["median_ms"]
     return out
+
+
+def _close(agent) -> None:
+    fn = getattr(agent, "close", None)
+    if callable(fn):
+        fn()
 
 
 def _one_line(exc: BaseException) -> str:
@@ -292,7 +299,7 @@ def _worker_main(conn, agent_spec: str, latency: str) -> None:
             log = run_route(agent, route, seed_index, latency, video_path)
         conn.send(log.to_dict())
     if agent is not None:
-        agent.close()
+        _close(agent)
 
 
 @dataclass
@@ -376,7 +383,7 @@ def _ray_task(agent_spec: str, route_d: dict, seed_index: int, latency: str, vid
     try:
         return run_route(agent, route, seed_index, latency, video).to_dict()
     finally:
-        agent.close()
+        _close(agent)
 
 
 def iter_ray(tasks, cfg: RunConfig, agent_name: str):
@@ -461,7 +468,7 @@ def run(cfg: RunConfig) -> RunSummary:
         raise
     agent_name = probe.name
     sensors = list(getattr(probe, "sensors", ()))
-    probe.close()
+    _close(probe)
     out = Path(cfg.out)
     results_path = out / "results.json"
     if results_path.exists() and not cfg.resume:
@@ -496,15 +503,15 @@ def run(cfg: RunConfig) -> RunSummary:
     bar.close()
     rf.data = _sorted(rf.data, suite, cfg.seeds)
     rf.write()
-    gr = rf.data["_checkpoint"]["global_record"]
-    from eta_bench.metrics.suite import suite_scores
+    from eta_bench.metrics.route import is_success
 
-    score = suite_scores(rf.records, len(suite) * cfg.seeds, comfort_mode=cfg.comfort_mode)
-    return RunSummary(out=str(out), results=str(results_path), done=len(rf.records),
-                      total=len(suite) * cfg.seeds, skipped=skipped,
-                      driving_score=float(gr.get("scores_mean", {}).get("score_composed", 0.0)),
-                      success_rate=float(score.success_rate), wall_s=time.perf_counter() - t0,
-                      sim_s=sim_s, records=rf.records)
+    total = len(suite) * cfg.seeds
+    # Over all routes x seeds, missing records counting 0 (the leaderboard gives per-seed stds).
+    ds = sum(r["scores"]["score_composed"] for r in rf.records) / max(total, 1)
+    sr = 100.0 * sum(bool(is_success(r)) for r in rf.records) / max(total, 1)
+    return RunSummary(out=str(out), results=str(results_path), done=len(rf.records), total=total,
+                      skipped=skipped, driving_score=float(ds), success_rate=float(sr),
+                      wall_s=time.perf_counter() - t0, sim_s=sim_s, records=rf.records)
 
 
 def _run_identity(resolved: dict) -> dict:

@@ -101,6 +101,10 @@ class EtaEnv(AbstractEnv):
         self.observation_space = self.observation_type.space()
         self.action_space = self.action_type.space()
 
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self.episode_seed = int(seed) if seed is not None else int(self.route_spec.seed)
+        return super().reset(seed=seed, options=options)
+
     # --- highway-env hooks ------------------------------------------------------------------
 
     def _reset(self) -> None:
@@ -226,7 +230,7 @@ class EtaEnv(AbstractEnv):
         term = termination or self.termination or Termination.TICK_RUNTIME
         return EpisodeLog(
             route_id=r.route_id, scenario_type=r.type, scenario_index=r.index, town=r.town,
-            weather=r.weather, seed=r.seed, agent=agent, route_length=float(self.world.route.length),
+            weather=r.weather, seed=getattr(self, "episode_seed", r.seed), agent=agent, route_length=float(self.world.route.length),
             termination=term, trace={k: np.asarray(v, dtype=np.float64) for k, v in self._trace.items()},
             events=tuple(self.monitor.events), junction_progress=self.world.junction_s,
             duration_system=time.perf_counter() - self._t_start, detail=detail, extra=extra or {})
