@@ -189,8 +189,9 @@ class EtaEnv(AbstractEnv):
 
     def render_camera(self) -> np.ndarray:
         e = self.world.ego
-        img = self.camera.render(self.world.scene(), float(e.position[0]), float(e.position[1]),
-                                 float(e.heading))
+        scene = self.world.scene()
+        img = self.camera.render(scene, float(e.position[0]), float(e.position[1]),
+                                 float(e.heading), ego_box_id=len(scene.boxes) - 1)
         gain = WEATHER_GAIN.get(self.route_spec.weather % len(WEATHER_GAIN))
         if gain != (1.0, 1.0, 1.0):
             img = (img * np.array(gain, dtype=np.float32)).astype(np.uint8)

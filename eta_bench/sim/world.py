@@ -348,7 +348,11 @@ class World:
         for v in self.road.vehicles:
             if v is not self.ego and v.lane is not None:
                 nxt = self.road.network.graph.get(v.lane_index[1], {})
-                if not nxt and v.lane.local_coordinates(v.position)[0] > v.lane.length - 1.0:
+                # The end of its route is its last lane too (else highway-env picks any next
+                # lane: on a two-way road, a U-turn back into the ego's lane).
+                route = getattr(v, "route", None)
+                last = bool(route) and tuple(route[-1])[:2] == tuple(v.lane_index)[:2]
+                if (not nxt or last) and v.lane.local_coordinates(v.position)[0] > v.lane.length - 1.0:
                     continue
             keep.append(v)
         self.road.vehicles[:] = keep
@@ -358,7 +362,8 @@ class World:
     # --- drawing --------------------------------------------------------------------------
 
     def scene(self) -> sc.Scene:
-        boxes = [ac.to_box(a) for a in self.actors()]
+        # The ego's own box too: the bird's-eye view shows it; the camera, inside it, skips it.
+        boxes = [ac.to_box(a) for a in self.actors()] + [ac.to_box(self.ego)]
         lights = []
         for tl in self.lights:
             st = tl.state(self.time)

@@ -1,0 +1,114 @@
+"""One subprocess smoke test per command, and bad input: one line, exit code 2, nothing lost."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "eta_bench.cli", *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True)
+
+
+def one_line_error(res, *needles):
+    assert res.returncode == 2, (res.returncode, res.stderr[-2000:])
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, res.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+def test_scenarios_lists_types_and_suites_as_json():
+    res = cli("scenarios", "--json")
+    assert res.returncode == 0
+    types = json.loads(res.stdout)
+    assert len(types) == 44 and {"type", "abilities"} <= set(types[0])
+    res = cli("scenarios", "--suite", "smoke", "--json")
+    routes = json.loads(res.stdout)
+    assert res.returncode == 0 and {"route_id", "type"} <= set(routes[0]) and len(routes) >= 3
+
+
+def test_preview_writes_a_picture(tmp_path):
+    res = cli("scenarios", "--preview", "PedestrianCrossing", "--out", tmp_path / "p.png")
+    assert res.returncode == 0, res.stderr
+    import cv2
+
+    img = cv2.imread(str(tmp_path / "p.png"))
+    assert img.shape[0] >= 3 * 256 and img.shape[1] >= 512 + 256
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "cruise"
+    res = cli("run", "--agent", "cruise", "--suite", "smoke", "--out", out, "--workers", "2")
+    assert res.returncode == 0, res.stderr
+    assert "route" in res.stderr  # the progress bar
+    return out
+
+
+def test_run_then_leaderboard_prints_both_tables(smoke_run, tmp_path):
+    res = cli("leaderboard", smoke_run, "--plot", tmp_path / "ds.png")
+    assert res.returncode == 0, res.stderr
+    assert "Driving performance" in res.stdout and "Ability" in res.stdout and "cruise" in res.stdout
+    assert (tmp_path / "ds.png").stat().st_size > 1000
+    rows = json.loads(cli("leaderboard", smoke_run, "--format", "json").stdout)
+    assert rows[0]["agent"] == "cruise" and rows[0]["n_routes"] == 5
+    for fmt in ("csv", "latex"):
+        assert cli("leaderboard", smoke_run, "--format", fmt).returncode == 0
+
+
+def test_check_against_own_baseline_passes(smoke_run, tmp_path):
+    base = tmp_path / "baseline.json"
+    assert cli("check", "--results", smoke_run, "--baseline", base, "--write-baseline").returncode == 0
+    res = cli("check", "--results", smoke_run, "--baseline", base)
+    assert res.returncode == 0 and "PASS" in res.stdout
+
+
+def test_bench_sim_prints_the_figures():
+    res = cli("bench", "sim", "--json", "--ticks", "60")
+    assert res.returncode == 0, res.stderr
+    figs = json.loads(res.stdout)
+    for k in ("harness_ticks_per_s", "raw_ticks_per_s", "camera_ms", "highway_env_render_ms"):
+        assert figs[k] > 0
+
+
+def test_unknown_agent(tmp_path):
+    one_line_error(cli("run", "--agent", "nosuchagent", "--suite", "smoke", "--out", tmp_path / "x"),
+                   "unknown agent 'nosuchagent'")
+
+
+def test_agent_file_without_agent_class(tmp_path):
+    f = tmp_path / "empty_agent.py"
+    f.write_text("X = 1\n")
+    one_line_error(cli("run", "--agent", f, "--suite", "smoke", "--out", tmp_path / "x"),
+                   "empty_agent.py defines no agent class")
+
+
+def test_missing_suite(tmp_path):
+    one_line_error(cli("run", "--agent", "cruise", "--suite", "nosuite", "--out", tmp_path / "x"),
+                   "suite not found: nosuite")
+
+
+def test_corrupt_results_to_leaderboard_and_resume(tmp_path):
+    bad = tmp_path / "r" / "results.json"
+    bad.parent.mkdir()
+    bad.write_text('{"_checkpoint": {"records": [')
+    before = bad.read_bytes()
+    one_line_error(cli("leaderboard", bad), "results.json")
+    one_line_error(cli("run", "--agent", "cruise", "--suite", "smoke", "--out", bad.parent, "--resume"),
+                   "results.json")
+    assert bad.read_bytes() == before
+
+
+def test_out_of_range_parameter_in_a_suite(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text('[[route]]\nroute_id = "9"\ntype = "Accident"\nparams = { distance = 999.0 }\n')
+    one_line_error(cli("run", "--agent", "cruise", "--suite", f, "--out", tmp_path / "x"),
+                   "s.toml: route 9: parameter 'distance'")
+    assert not (tmp_path / "x").exists()
