@@ -720,6 +720,17 @@ class ExpertAgent(Agent):
             return max(v_tr - 2.0, 0.0)
         return float(np.clip(v_tr + 0.3 * (best - x_e), 0.0, v_nom))
 
+    def _merge_time(self, dist, v, v_nom):
+        """Time [s] and speed [m/s] at which the ego covers dist [m] accelerating at idm_acc."""
+        a = self.cfg.idm_acc
+        t = (np.sqrt(v * v + 2 * a * dist) - v) / a
+        v_m = v + a * t
+        if v_m > v_nom:
+            t_acc = max(v_nom - v, 0.0) / a
+            d_acc = v * t_acc + 0.5 * a * t_acc ** 2
+            t, v_m = t_acc + (dist - d_acc) / max(v_nom, 0.1), v_nom
+        return float(t), float(v_m)
+
     def _update_emergency(self, w, acts, s_e, v, v_nom) -> None:
         cfg = self.cfg
         if self.ev_yield or not w.emergency:
@@ -810,7 +821,7 @@ class ExpertAgent(Agent):
         n = len(net.graph[li[0]][li[1]])
         s0 = max(s_a - cfg.overtake_margin_before - ramp, s_e + 1.0)
         dist_start = s0 - s_e
-        if dist_start > 25.0:
+        if dist_start > 25.0 and li[2] == 0:
             return  # decide closer
         pass_len = (s_b - s_a)
         if moving > 0.5:
@@ -825,8 +836,11 @@ class ExpertAgent(Agent):
                 net.get_lane(li).local_coordinates(ego.position)[0], 0.0))
             p_m = self.base[int(np.clip(s0 + ramp, 0, self.P - 1))] - 3.5 * self.right[
                 int(np.clip(s0 + ramp, 0, self.P - 1))]
-            t_m = (dist_start + ramp) / max(v, 3.0)
-            if self._lane_safe(w, acts, lanes, p_m, t_m, max(v, 3.0)):
+            s0 = s_e + 1.0
+            t_m, v_m = self._merge_time(ramp + 1.0, v, v_nom)
+            p_m = self.base[int(np.clip(s0 + ramp, 0, self.P - 1))] - 3.5 * self.right[
+                int(np.clip(s0 + ramp, 0, self.P - 1))]
+            if self._lane_safe(w, acts, lanes, p_m, t_m, v_m):
                 self.shifts.append(_Shift(s0, ramp, np.inf, 0.0, -3.5, "overtake"))
             else:
                 self._v_align = self._gap_speed(w, acts, lanes, s_e, v, v_nom)
@@ -845,23 +859,29 @@ class ExpertAgent(Agent):
         p_end = self.base[int(np.clip(zone_end, 0, self.P - 1))]
         f_end = self.fwd[int(np.clip(zone_end, 0, self.P - 1))]
         ok = True
-        for i, a in enumerate(acts["obj"]):
-            if acts["static"][i] or i in members:
-                continue
-            hv = np.array([np.cos(acts["yaw"][i]), np.sin(acts["yaw"][i])])
+        movers = [a for a in w.road.vehicles if a is not w.ego] + [
+            a for a in w.walkers if a.kind == "vehicle"]
+        for a in movers:
+            hv = np.array([np.cos(a.heading), np.sin(a.heading)])
             if np.dot(hv, f_end) > -0.5:
                 continue  # not oncoming
-            d_end = float(np.dot(acts["pos"][i] - p_end, f_end))  # > 0: beyond the zone end
+            va = max(float(a.speed), 0.0)
+            d_end = float(np.dot(a.position - p_end, f_end))  # > 0: beyond the zone end
             if d_end < -(zone_end - s_e + 5.0):
                 continue  # already passed the ego
-            t_o = d_end / max(acts["v"][i], 0.1)
-            margin = cfg.overtake_time_margin + cfg.overtake_time_margin_per_mps * acts["v"][i]
+            if d_end < 0 and va < 0.1:
+                ok = False  # standing in the zone
+                break
+            t_o = d_end / max(va, 0.1)
+            margin = cfg.overtake_time_margin + cfg.overtake_time_margin_per_mps * va
             if t_o < t_ego + margin:
                 ok = False
+                if os.environ.get("EXPERT_DEBUG"):
+                    print("blocked by", a.actor_id, d_end, va, t_o, t_ego, s_e)
                 break
-        for tt in (80.0,):
-            del tt
         if ok:
+            if os.environ.get("EXPERT_DEBUG"):
+                print("commit two-way", s_e, s0, s1, zone_end, t_ego, [(acts['id'][i], float(np.dot(acts['pos'][i] - p_end, f_end)), acts['v'][i]) for i in range(acts['n']) if not acts['static'][i]])
             self.shifts.append(_Shift(s0, ramp, s1, ramp, -3.5, "overtake"))
 
     def _compute_shift(self, s_e, v, acts) -> None:

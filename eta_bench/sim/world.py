@@ -151,12 +151,50 @@ class Trigger:
     fired: bool = False
 
 
+class _Road(Road):
+    """highway-env's road, with U-turns hidden from the connected-lane neighbour search: on a
+    two-way road "b"->"a" both follows and precedes "a"->"b", so every oncoming car would take
+    the cars in the other direction for its leader."""
+
+    def neighbour_vehicles(self, vehicle, lane_index=None):
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        lane = self.network.get_lane(lane_index)
+        s = lane.local_coordinates(vehicle.position)[0]
+        _from, _to, _id = lane_index
+        offsets = [(lane, 0.0)]
+        if self.neighbour_vehicles_connected_lanes:
+            for nxt_to, nxt in self.network.graph.get(_to, {}).items():
+                if nxt_to != _from and nxt:
+                    offsets.append((nxt[min(_id, len(nxt) - 1)], lane.length))
+            for frm, to_dict in self.network.graph.items():
+                if frm != _to and to_dict.get(_from):
+                    prev = to_dict[_from][min(_id, len(to_dict[_from]) - 1)]
+                    offsets.append((prev, -prev.length))
+        s_front = s_rear = v_front = v_rear = None
+        for v in self.vehicles + self.objects:
+            if v is vehicle:
+                continue
+            for ln, off in offsets:
+                s_v, lat_v = ln.local_coordinates(v.position)
+                if not ln.on_lane(v.position, s_v, lat_v, margin=1):
+                    continue
+                s_v += off
+                if s <= s_v and (s_front is None or s_v <= s_front):
+                    s_front, v_front = s_v, v
+                if s_v < s and (s_rear is None or s_v > s_rear):
+                    s_rear, v_rear = s_v, v
+                break
+        return v_front, v_rear
+
+
 class World:
     """What a scenario builder fills and the env steps. Builders call the add_* methods."""
 
     def __init__(self, layout: roads.Layout, np_random: np.random.RandomState):
         self.layout = layout
-        self.road = Road(network=layout.network, np_random=np_random, record_history=False,
+        self.road = _Road(network=layout.network, np_random=np_random, record_history=False,
                          neighbour_vehicles_connected_lanes=True)
         self.rng = np_random
         self.route: RoutePath | None = None

@@ -15,7 +15,7 @@ PARK = ("pa", "pb", 0)
 DIST = Range(50.0, 100.0, default=70.0, unit="m", doc="route distance to the scenario's hazard")
 LENGTH = Range(150.0, 240.0, default=200.0, unit="m", doc="road length")
 SIDE_GAP = Range(3.0, 7.0, default=4.5, unit="s", doc="headway of traffic in the side lane")
-ONCOMING_GAP = Range(7.0, 14.0, default=9.0, unit="s", doc="headway of oncoming traffic")
+ONCOMING_GAP = Range(14.0, 22.0, default=16.0, unit="s", doc="headway of oncoming traffic")
 
 
 def _obstacle(w: World, kind: str, lane, s: float, rng) -> float:
