@@ -112,3 +112,22 @@ def test_out_of_range_parameter_in_a_suite(tmp_path):
     one_line_error(cli("run", "--agent", "cruise", "--suite", f, "--out", tmp_path / "x"),
                    "s.toml: route 9: parameter 'distance'")
     assert not (tmp_path / "x").exists()
+
+
+def test_bench2drive_merge_rules_give_the_leaderboard_numbers(smoke_run):
+    """Our results file, scored by the suite-level rules of Bench2Drive's merge tool."""
+    from eta_bench.leaderboard import b2d_merge_scores, load_rows
+    from eta_bench.results import load_results
+
+    data = load_results(smoke_run / "results.json")
+    merged = b2d_merge_scores(data, n_routes=5)
+    # The merge tool by hand: sum of score_composed over the route count; success as defined.
+    recs = data["_checkpoint"]["records"]
+    ds = sum(r["scores"]["score_composed"] for r in recs) / 5
+    ok = [r["status"] in ("Completed", "Perfect") and all(
+        not v for k, v in r["infractions"].items() if k != "min_speed_infractions") for r in recs]
+    (row,) = load_rows([smoke_run])
+    assert merged["eval num"] == 5
+    assert merged["driving score"] == pytest.approx(ds) == pytest.approx(row["driving_score"])
+    assert 100.0 * merged["success rate"] == pytest.approx(100.0 * sum(ok) / 5)
+    assert 100.0 * merged["success rate"] == pytest.approx(row["success_rate"])
