@@ -118,6 +118,10 @@ def load_groups(paths, n_routes: int | None = None, agents: Mapping[str, str] | 
             for r in records:
                 eta = r.get("eta_bench") or {}
                 agent = str(eta.get("agent") or meta.get("agent") or path.stem)
+                mode = (eta.get("latency") or {}).get("mode")
+                if mode not in (None, "off"):
+                    # A latency-aware run is another row than the Bench2Drive-protocol one.
+                    agent = f"{agent} (latency {mode})"
                 # A seed is one repetition of one run: runs in separate files are separate
                 # seeds; the env seed itself differs per route and cannot label a repetition.
                 rep = eta.get("seed_index", parse_route_id(r["route_id"])[1])

@@ -1,0 +1,89 @@
+"""From nothing to the leaderboard: collection, training of every variant, evaluation, tables."""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+VARIANTS = ("mlp", "base", "async", "async-no-forecast-loss", "async-no-small", "async-no-mask",
+            "small-only", "gt-forecast", "gt-forecast-test", "base-no-mask")
+SEEDED = ("base", "async")  # evaluated over several seeds
+LATENCY_RUNS = {"measured": ("base", "async", "small-only"),
+                # The paper's own latencies [ms]: on this CPU small models may finish within one
+                # 50 ms tick, so measured latency alone would change nothing.
+                "paper": {"base": "102", "async": "50", "small-only": "50"}}
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    out: str = "runs/reproduce"  # everything produced goes here; stages resume from it
+    data: str = "data/train"  # demonstrations
+    train_suite: str = "train"
+    eval_suite: str = "bench2drive220"
+    workers: int = 2
+    seeds: int = 3
+    epochs: int | None = None  # None: each variant's config
+    device: str = "cpu"
+    agents_dir: str = "agents"  # where checkpoints go (committed ones are reused if present)
+    retrain: bool = False
+
+
+def _stage(out: Path, name: str, fn) -> None:
+    """Run a stage once: a marker file records that it finished."""
+    mark = out / "stages" / f"{name}.done"
+    if mark.exists():
+        print(f"[reproduce] {name}: done before, skipped")
+        return
+    t0 = time.perf_counter()
+    print(f"[reproduce] {name} ...")
+    fn()
+    mark.parent.mkdir(parents=True, exist_ok=True)
+    mark.write_text(json.dumps({"wall_s": time.perf_counter() - t0}))
+    print(f"[reproduce] {name}: {time.perf_counter() - t0:.0f} s")
+
+
+def reproduce(cfg: ReproduceConfig) -> Path:
+    from eta_bench.data.collect import collect
+    from eta_bench.leaderboard import format_table, load_rows, plot_ds_vs_latency
+    from eta_bench.runner import RunConfig, run
+    from eta_bench.train import train
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    _stage(out, "collect", lambda: collect(cfg.train_suite, cfg.data, workers=cfg.workers, resume=True))
+    for v in VARIANTS:
+        ckpt = Path(cfg.agents_dir) / f"{v}.pt"
+        if ckpt.exists() and not cfg.retrain:
+            continue
+        _stage(out, f"train-{v}", lambda v=v: train(v, cfg.data, epochs=cfg.epochs, device=cfg.device,
+                                                     out_dir=cfg.agents_dir))
+    evals = []
+    for v in ("expert",) + VARIANTS:
+        seeds = cfg.seeds if v in SEEDED else 1
+        d = out / "eval" / v
+        evals.append(d)
+        _stage(out, f"eval-{v}", lambda v=v, d=d, seeds=seeds: run(RunConfig(
+            agent=v, suite=cfg.eval_suite, out=str(d), seeds=seeds, workers=cfg.workers,
+            resume=True, progress=True)))
+    lat_evals = []
+    for v in LATENCY_RUNS["measured"]:
+        d = out / "eval-latency-measured" / v
+        lat_evals.append(d)
+        _stage(out, f"eval-{v}-latency-measured", lambda v=v, d=d: run(RunConfig(
+            agent=v, suite=cfg.eval_suite, out=str(d), workers=cfg.workers, resume=True,
+            latency="measured")))
+    for v, ms in LATENCY_RUNS["paper"].items():
+        d = out / "eval-latency-paper" / v
+        lat_evals.append(d)
+        _stage(out, f"eval-{v}-latency-{ms}ms", lambda v=v, d=d, ms=ms: run(RunConfig(
+            agent=v, suite=cfg.eval_suite, out=str(d), workers=cfg.workers, resume=True, latency=ms)))
+    tables = out / "leaderboard"
+    tables.mkdir(exist_ok=True)
+    for name, dirs in (("protocol", evals), ("latency", lat_evals)):
+        rows = load_rows([str(d) for d in dirs])
+        (tables / f"{name}.md").write_text(format_table(rows, "md"))
+        (tables / f"{name}.json").write_text(format_table(rows, "json"))
+        plot_ds_vs_latency(rows, tables / f"{name}_ds_vs_latency.png")
+    print((tables / "protocol.md").read_text())
+    return tables
