@@ -110,7 +110,7 @@ def make_log(route_id, stype, seed, collide=False, latency=50.0):
     return EpisodeLog(route_id=route_id, scenario_type=stype, scenario_index=1, town="T",
                       weather=0, seed=seed, agent="eta_async", route_length=100.0,
                       termination=Termination.REACHED, trace=tr, events=events,
-                      extra={"latency": {"mean_ms": latency, "mode": "critical_path"}})
+                      extra={"latency": {"mean_ms": latency, "mode": "off"}})
 
 
 def our_file(tmp_path, name="results.json"):
@@ -133,7 +133,7 @@ def test_rows_of_our_files_have_the_json_keys(tmp_path):
     assert row["driving_score"] == pytest.approx(90.0)
     assert row["std"]["driving_score"] == pytest.approx(np.std([100, 80], ddof=1))
     assert row["success_rate"] == pytest.approx(75.0)
-    assert row["latency_ms"] == pytest.approx(50.0) and row["latency_mode"] == "critical_path"
+    assert row["latency_ms"] == pytest.approx(50.0) and row["latency_mode"] == "off"
     assert row["abilities"]["Emergency_Brake"] == pytest.approx(50.0)
     assert row["comfort"] == 100.0 and row["missing_records"] == 0
     back = json.loads(L.format_table(rows, "json"))

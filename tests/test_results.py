@@ -23,7 +23,7 @@ def make_log(route_id="7", seed=11, n=200, length=100.0, termination=Termination
                       town="Town05", weather=3, seed=seed, agent="expert",
                       route_length=length, termination=termination, trace=tr,
                       events=tuple(events), junction_progress=30.0, duration_system=1.5,
-                      extra={"latency_ms": 12.5, "latency_mode": "critical_path"})
+                      extra={"latency_ms": 12.5, "latency_mode": "off"})
 
 
 def test_record_has_the_leaderboard_structure():
@@ -44,7 +44,7 @@ def test_record_has_the_leaderboard_structure():
     assert (eta["seed"], eta["seed_index"], eta["route"], eta["agent"]) == (11, 2, "7", "expert")
     assert eta["efficiency_checkpoints"] and eta["efficiency"] == 100.0
     assert eta["junction_progress"] == 30.0 and eta["success"] is False
-    assert eta["latency"] == {"mean_ms": 12.5, "mode": "critical_path"}
+    assert eta["latency"] == {"mean_ms": 12.5, "mode": "off"}
     json.dumps(rec, allow_nan=False)  # plain JSON
 
 

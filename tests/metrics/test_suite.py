@@ -28,7 +28,7 @@ def rec(route, stype, ds, rc=None, ip=None, status=COMPLETED, infractions=None, 
                       "efficiency_checkpoints": checkpoints if checkpoints is not None else [],
                       "comfort_b2d": comfort, "comfort_physical": comfort,
                       "junction_progress": junction, "route_length": length,
-                      "latency": {"mean_ms": latency, "mode": "critical_path"}},
+                      "latency": {"mean_ms": latency, "mode": "off"}},
     }
 
 
@@ -130,7 +130,7 @@ def test_bench2drive_record_without_our_fields():
 def test_latency_mean():
     records = [rec(1, "Accident", 100.0, latency=40.0), rec(2, "Accident", 100.0, latency=60.0)]
     s = suite_scores(records, n_routes=2)
-    assert (s.latency_ms, s.latency_mode) == (50.0, "critical_path")
+    assert (s.latency_ms, s.latency_mode) == (50.0, "off")
 
 
 def test_seeds_mean_and_std():
