@@ -172,9 +172,11 @@ def _latency_figures(agent, times: list[float], mode: str) -> dict:
            "act_p95_ms": float(np.percentile(t, 95)) if t.size else None}
     info = agent.info() if callable(getattr(agent, "info", None)) else {}
     out.update(info or {})
-    out.setdefault("median_ms", out["act_median_ms"])
-    out.setdefault("p95_ms", out["act_p95_ms"])
-    out["mean_ms"] = out["median_ms"]
+    out["mode"] = mode  # the latency-aware setting of the run, whatever the agent reports
+    # An agent that times its own critical path reports it; otherwise the act() wall time.
+    out["median_ms"] = out.get("latency_ms_median", out["act_median_ms"])
+    out["p95_ms"] = out.get("latency_ms_p95", out["act_p95_ms"])
+    out["mean_ms"] = out["median_ms"]  # the leaderboard's Latency column
     return out
 
 
