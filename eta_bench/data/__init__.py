@@ -1,0 +1,1 @@
+"""Demonstration data: collection, shards, the training dataset, buckets, sample pictures."""
