@@ -326,7 +326,7 @@ class ExpertAgent(Agent):
                 continue
             stop_s = s_in - 0.5
             if sig:
-                stop_s = s_in + 3.0  # wait inside the box, rear past the stop line
+                stop_s = s_in + EGO_L + 0.5  # wait in the box: rear past the line, clear of oncoming
             if front > stop_s + 1.0 and state != "wait":
                 continue
             if front < s_in - cfg.junction_check_dist:
@@ -560,14 +560,37 @@ class ExpertAgent(Agent):
             cand.append(i)
         if not cand:
             return True
+        in_box = ss <= s_out + 1.0
+        k_x = int(np.argmax(~in_box)) if (~in_box).any() else len(ss) - 1
+        t_x, v_x = te[k_x], vv[:len(ss)][k_x]
+        i_x = int(np.clip(s_out + 6.0, 0, self.P - 1))
+        p_x, f_x = path[i_x], self.fwd[i_x]
+        exit_lane = w.road.network.get_closest_lane_index(p_x)
         for i in cand:
-            op = self._predict_actor(w, acts["obj"][i], t)  # Shape: (T, 2)
-            d = np.linalg.norm(ep[:, None, :] - op[None, :, :], axis=2)  # (Te, T)
+            a = acts["obj"][i]
+            op = self._predict_actor(w, a, t)  # Shape: (T, 2)
+            route = [tuple(x)[:2] for x in (getattr(a, "route", None) or [])]
+            if exit_lane[:2] in route:
+                # Same exit as the ego: a merge. The other, behind the ego's exit point when
+                # the ego gets there, must keep a time gap without hard braking.
+                k = min(int(round(t_x / dt)), len(t) - 1)
+                d = float(np.dot(p_x - op[k], f_x))
+                vf = acts["v"][i]
+                if d > -3.0:
+                    if d - EGO_L < vf * 1.2 + 4.0:
+                        return False
+                    s_star = HW["s0"] + vf * HW["T"] + vf * (vf - v_x) / (2 * np.sqrt(HW["a"] * HW["b"]))
+                    if -HW["a"] * (max(s_star, 0.0) / max(d, 0.1)) ** 2 < -cfg.lane_change_follower_brake:
+                        return False
+                    continue
+            if not in_box.any():
+                continue
+            d = np.linalg.norm(ep[in_box][:, None, :] - op[None, :, :], axis=2)  # (Te, T)
             close = d < 2 * cfg.junction_radius + 1.5
             if not close.any():
                 continue
             ie, io = np.nonzero(close)
-            dtm = t[io] - te[ie]  # >0: the other gets there after the ego
+            dtm = t[io] - te[in_box][ie]  # >0: the other gets there after the ego
             if np.any((dtm > -cfg.junction_pet_before) & (dtm < cfg.junction_pet_after)):
                 return False
         return True

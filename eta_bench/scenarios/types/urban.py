@@ -14,7 +14,7 @@ PARK = ("pa", "pb", 0)
 
 DIST = Range(50.0, 100.0, default=70.0, unit="m", doc="route distance to the scenario's hazard")
 LENGTH = Range(150.0, 240.0, default=200.0, unit="m", doc="road length")
-SIDE_GAP = Range(3.0, 7.0, default=4.5, unit="s", doc="headway of traffic in the side lane")
+SIDE_GAP = Range(4.5, 8.0, default=5.5, unit="s", doc="headway of traffic in the side lane")
 ONCOMING_GAP = Range(14.0, 22.0, default=16.0, unit="s", doc="headway of oncoming traffic")
 
 
@@ -229,7 +229,8 @@ def _cut_in_path(w: World, from_lane, to_lane, s: float, length: float) -> np.nd
     for u in np.linspace(0.0, 1.0, 12):
         k = 0.5 - 0.5 * np.cos(np.pi * u)
         pts.append((1 - k) * a.position(s + u * length, 0) + k * b.position(s + u * length, 0))
-    pts.append(b.position(s_end, 0))
+    # On along the lane and off the end of the road, so that it does not stand at the route's end.
+    pts.append(b.position(s_end + 40.0, 0))
     return np.array(pts)
 
 
@@ -284,7 +285,8 @@ def control_loss(p, rng):
     lead = w.add_car(FWD0, 30.0, v0, target_speed=v0)
     ln = w.layout.lane(FWD0)
     for k, s in enumerate((d - 20.0, d)):
-        w.add_prop("debris", ln.position(s, 2.6), 0.0, length=0.8, width=0.6)
+        # On the kerb side, beyond highway-env's lane margin (traffic would stop for it).
+        w.add_prop("debris", ln.position(s, 3.0), 0.0, length=0.8, width=0.6)
         sign = 1.0 if k % 2 == 0 else -1.0
 
         def jolt(world: World, sign=sign) -> None:
@@ -371,10 +373,11 @@ def parking_exit(p, rng):
     L = float(p["length"])
     w = straight_world(p, rng, n_fwd=1, n_back=1, length=L, parking=True)
     s0 = 40.0
-    w.set_route([Leg(PARK, s0, s0 + 4.0), Leg(FWD0, s0 + 18.0, L - 5.0, Command.CHANGELANELEFT)],
+    # The car in front leaves room to steer out (highway-env's bicycle turns on a 5.6 m radius).
+    w.set_route([Leg(PARK, s0, s0 + 1.0), Leg(FWD0, s0 + 13.0, L - 5.0, Command.CHANGELANELEFT)],
                 extra_lanes=[PARK])
     w.spawn_ego()
-    w.add_prop_on_lane("parked", PARK, s0 + 6.5, 0.0)
+    w.add_prop_on_lane("parked", PARK, s0 + 13.0, 0.0)
     w.add_prop_on_lane("parked", PARK, s0 - 6.5, 0.0)
     v = 0.8 * p["speed_limit"]
     fill_lane(w, FWD0, 0.0, L - 30.0, v, p["traffic_gap"], rng)
