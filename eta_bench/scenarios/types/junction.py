@@ -49,8 +49,14 @@ def _ego_route(w: World, turn: str, start: float = 10.0, speed: float = 0.0) -> 
     w.spawn_ego(speed=speed)
 
 
-def _flow(w: World, a: int, b: int, speed: float, gap: float, rng, prefill: bool = True) -> None:
-    """Traffic from arm a to arm b: cars already on the approach, and a flow feeding it."""
+HOLE = (8.0, 9.0)  # [s] (start, length) of the pause in the flows the ego must cross or join
+
+
+def _flow(w: World, a: int, b: int, speed: float, gap: float, rng, prefill: bool = True,
+          hole: tuple[float, float] | None = None) -> None:
+    """Traffic from arm a to arm b: cars already on the approach, and a flow feeding it.
+    hole: the flow pauses from hole[0] for hole[1] seconds, so that a gap that a careful driver
+    can take reaches the junction about ARM_LEN / speed later (a dense flow never has one)."""
     route = _lane_route(w, a, b)
     if prefill:
         spacing = max(12.0, speed * gap)
@@ -58,7 +64,11 @@ def _flow(w: World, a: int, b: int, speed: float, gap: float, rng, prefill: bool
         while s < ARM_LEN - 10.0:
             w.add_car(route[0], s, speed, route=route)
             s += spacing * float(rng.uniform(0.8, 1.25))
-    w.add_flow(route, speed=speed, gap=gap, t0=0.3)
+    if hole is None:
+        w.add_flow(route, speed=speed, gap=gap, t0=0.3)
+    else:
+        w.add_flow(route, speed=speed, gap=gap, t0=0.3, t1=hole[0])
+        w.add_flow(route, speed=speed, gap=gap, t0=hole[0] + hole[1])
 
 
 def _signals(w: World, red_left: float | None = None, green: float = 14.0, yellow: float = 3.0,
@@ -137,7 +147,7 @@ def sig_left(p, rng):
     w = _world(p, rng)
     _signals(w, green=22.0)
     _ego_route(w, "left")
-    _flow(w, 3, 1, 0.8 * p["speed_limit"], p["flow_gap"], rng)
+    _flow(w, 3, 1, 0.8 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
     w.scenario_zone = (40.0, 110.0)
     return w
 
@@ -161,8 +171,8 @@ def sig_left_enter(p, rng):
     w = _world(p, rng)
     _signals(w, green=22.0)
     _ego_route(w, "left")
-    _flow(w, 3, 2, 0.7 * p["speed_limit"], p["flow_gap"], rng)
-    _flow(w, 3, 1, 0.8 * p["speed_limit"], 2.0 * p["flow_gap"], rng, prefill=False)
+    _flow(w, 3, 2, 0.7 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
+    _flow(w, 3, 1, 0.8 * p["speed_limit"], 2.0 * p["flow_gap"], rng, prefill=False, hole=HOLE)
     w.scenario_zone = (40.0, 110.0)
     return w
 
@@ -172,7 +182,7 @@ def nonsig_left(p, rng):
     """Left turn at an unsignalised crossing: the oncoming traffic going straight has priority."""
     w = _world(p, rng, major=(1, 3))
     _ego_route(w, "left")
-    _flow(w, 3, 1, 0.8 * p["speed_limit"], p["flow_gap"], rng)
+    _flow(w, 3, 1, 0.8 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
     w.scenario_zone = (40.0, 110.0)
     return w
 
@@ -182,7 +192,7 @@ def nonsig_right(p, rng):
     """Right turn from a minor road into a major road's flow coming from the left."""
     w = _world(p, rng, major=(0, 2))
     _ego_route(w, "right")
-    _flow(w, 2, 0, 0.8 * p["speed_limit"], p["flow_gap"], rng)
+    _flow(w, 2, 0, 0.8 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
     w.scenario_zone = (40.0, 110.0)
     return w
 
@@ -192,8 +202,8 @@ def nonsig_left_enter(p, rng):
     """Left turn from a minor road across the major road's near flow and into its far flow."""
     w = _world(p, rng, major=(0, 2))
     _ego_route(w, "left")
-    _flow(w, 0, 2, 0.8 * p["speed_limit"], p["flow_gap"], rng)
-    _flow(w, 2, 0, 0.8 * p["speed_limit"], 1.5 * p["flow_gap"], rng)
+    _flow(w, 0, 2, 0.8 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
+    _flow(w, 2, 0, 0.8 * p["speed_limit"], 1.5 * p["flow_gap"], rng, hole=HOLE)
     w.scenario_zone = (40.0, 110.0)
     return w
 
@@ -203,8 +213,8 @@ def enter_flow(p, rng):
     """Join a dense flow on a major road by a right turn from a minor road."""
     w = _world(p, rng, major=(0, 2))
     _ego_route(w, "right")
-    _flow(w, 2, 0, 0.85 * p["speed_limit"], p["flow_gap"], rng)
-    _flow(w, 0, 2, 0.85 * p["speed_limit"], p["flow_gap"], rng)
+    _flow(w, 2, 0, 0.85 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
+    _flow(w, 0, 2, 0.85 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
     w.scenario_zone = (40.0, 110.0)
     return w
 
@@ -214,8 +224,8 @@ def t_junction(p, rng):
     """Left turn out of the stem of a T junction across both flows of the major road."""
     w = _world(p, rng, arms=(0, 1, 2), major=(0, 2))
     _ego_route(w, "left")
-    _flow(w, 0, 2, 0.8 * p["speed_limit"], p["flow_gap"], rng)
-    _flow(w, 2, 0, 0.8 * p["speed_limit"], 1.5 * p["flow_gap"], rng)
+    _flow(w, 0, 2, 0.8 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
+    _flow(w, 2, 0, 0.8 * p["speed_limit"], 1.5 * p["flow_gap"], rng, hole=HOLE)
     w.scenario_zone = (40.0, 110.0)
     return w
 
