@@ -1,0 +1,101 @@
+"""The expert on small real scenarios: lights, stop signs, pedestrians, a vanilla route."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eta_bench.agents.base import load_agent
+from eta_bench.agents.expert import ExpertAgent, ExpertConfig
+from eta_bench.record import EventKind
+from eta_bench.scenarios.registry import get
+from eta_bench.sim.env import EtaEnv
+from eta_bench.sim.world import RouteSpec
+
+
+def _drive(type_name: str, params: dict | None = None, seed: int = 1, max_ticks: int = 4000,
+           each=None):
+    st = get(type_name)
+    p = st.resolve(params or {})
+    env = EtaEnv(RouteSpec("t", type_name, p, seed=seed), lambda pp, rng: st.builder(pp, rng))
+    env.reset(seed=seed)
+    agent = ExpertAgent()
+    agent.reset(env.route_spec)
+    n = 0
+    while env.termination is None and n < max_ticks:
+        obs = env.observation(sensors=(), privileged=True)
+        a = agent.act(obs)
+        assert a.shape == (2,) and np.all(np.abs(a) <= 1.0)
+        if each is not None:
+            each(env, agent, obs)
+        env.tick(a)
+        n += 1
+    return env, agent
+
+
+def _kinds(env) -> set:
+    return {e.kind for e in env.monitor.events if e.kind != EventKind.MIN_SPEED}
+
+
+def test_config_loads_and_registers():
+    cfg = ExpertConfig.load()
+    assert cfg.idm_s0_vehicle > 0 and cfg.forecast_horizon > 0
+    agent = load_agent("expert")
+    assert agent.name == "expert" and agent.privileged and agent.sensors == ()
+
+
+def test_stops_at_red_light_and_completes():
+    standing = []
+
+    def each(env, agent, obs):
+        if agent.plan_record().get("speed_cause", "").startswith("light") and obs.speed < 0.1:
+            standing.append(obs.tick)
+
+    env, _ = _drive("VanillaSignalizedTurnEncounterRedLight", {"turn": "right", "red_left": 12.0},
+                    each=each)
+    assert env.monitor.termination.value == "reached"
+    assert EventKind.RED_LIGHT not in _kinds(env)
+    assert len(standing) > 20  # it waited at the line
+
+
+def test_stop_sign_full_stop_for_1_25_s():
+    stopped = []
+
+    def each(env, agent, obs):
+        if obs.speed < 0.1 and obs.progress > 40.0 and env.world.junction_s and \
+                obs.progress < env.world.junction_s:
+            stopped.append(obs.tick)
+
+    env, _ = _drive("VanillaNonSignalizedTurnEncounterStopsign", {"turn": "straight"}, each=each)
+    assert EventKind.STOP_SIGN not in _kinds(env)
+    assert len(stopped) * 0.05 >= 1.25
+    assert env.monitor.termination.value == "reached"
+
+
+def test_brakes_for_crossing_pedestrian():
+    causes = []
+
+    def each(env, agent, obs):
+        causes.append(agent.plan_record()["speed_cause"])
+
+    env, _ = _drive("DynamicObjectCrossing", each=each)
+    assert not _kinds(env), _kinds(env)
+    assert any("pedestrian" in c for c in causes)
+
+
+def test_vanilla_route_without_events_and_record():
+    env, agent = _drive("VanillaSignalizedTurnEncounterGreenLight", {"turn": "left"})
+    assert env.monitor.termination.value == "reached"
+    assert not _kinds(env), _kinds(env)
+    rec = agent.plan_record()
+    assert np.asarray(rec["path"]).shape == (20, 2)
+    assert np.asarray(rec["target_points"]).shape == (2, 2)
+    for key in ("command", "speed_target", "speed_cause", "hazards"):
+        assert key in rec
+    assert agent.predicted_path.shape == (20, 2)
+
+
+@pytest.mark.parametrize("type_name", ["ParkedObstacleTwoWays", "Accident"])
+def test_passes_an_obstacle(type_name):
+    env, _ = _drive(type_name)
+    assert env.monitor.termination.value == "reached"
+    assert not _kinds(env), _kinds(env)
