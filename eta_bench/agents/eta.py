@@ -1,0 +1,766 @@
+"""The ETA agents (base, async and the ablations, plus a blind MLP): configs, checkpoints,
+inference with f_large off the critical path, the waypoint controller and latency figures."""
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import math
+import threading
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from eta_bench.agents import control
+from eta_bench.agents.base import Agent, AgentError, register_agent
+from eta_bench.agents.models import (N_PATH, N_WAYPOINTS, ActionConfig, EncoderConfig, EtaModel,
+                                     ForecastConfig, MlpModel, ModelConfig, action_to_residuals,
+                                     n_params, residuals_to_action)
+from eta_bench.record import DT
+from eta_bench.sim.env import Observation
+
+AGENTS_DIR = Path(__file__).resolve().parents[2] / "agents"  # configs and checkpoints
+PRETRAINED = "encoder_pretrained.pt"  # the one large encoder every variant starts from
+WARMUP_TICKS = 10  # ticks after reset left out of the latency figures
+WAYPOINT_DT = 0.5  # [s] between predicted waypoints
+CHECKPOINT_FORMAT = 1
+
+# The registered variants, as rows of the paper's tables (id, what changes).
+VARIANTS = {
+    "base": "f_large on frame t -> action (with action mask)",
+    "base-no-mask": "base without the action mask",
+    "async": "f_large on t - 0.5 s -> forecaster; f_small on t; mask on small tokens",
+    "async-no-forecast-loss": "A: async without the forecasting loss",
+    "async-no-small": "B: async without the small model",
+    "async-no-mask": "C: async without the action mask",
+    "small-only": "D: the small model only",
+    "gt-forecast": "E: true f_large(frame t) in place of the forecast, in training and test",
+    "gt-forecast-test": "F: async trained, true f_large(frame t) at test",
+    "mlp": "blind baseline: speed + target points + command (AD-MLP-like sanity check)",
+}
+
+
+class CheckpointError(AgentError):
+    """A checkpoint that is missing, unreadable or does not match its config (one-line message)."""
+
+
+class ConfigError(AgentError):
+    """A bad agent config file; the message names the file and the field."""
+
+
+# --- configs -----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class LossConfig:
+    forecast: float = 0.5  # weight of the L1 forecast loss (A: 0)
+    mask: float = 1.0 / 16  # weight of the action-mask BCE
+
+
+@dataclass(frozen=True)
+class MlpConfig:
+    hidden: int = 256
+    depth: int = 3
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """AdamW with linear warm-up then cosine (with restarts every cycle_epochs, 0: one cycle).
+
+    The paper fine-tunes a CLIP ViT with lr 3e-5; our encoder is pre-trained for only a few epochs on
+    the demonstrations and the heads start from scratch, so the heads take lr and the encoders
+    lr_encoder (higher than the paper's, found to train in the CPU budget).
+    """
+
+    epochs: int = 8
+    samples_per_epoch: int = 0  # drawn by the bucket-weighted sampler; 0: the dataset's size
+    batch_size: int = 32
+    lr: float = 3e-4  # heads (action, forecaster, mask)
+    lr_encoder: float = 1e-4  # both ViT encoders
+    weight_decay: float = 0.01
+    warmup_steps: int = 100
+    cycle_epochs: int = 0
+    min_lr_ratio: float = 0.05  # cosine floor, relative to the peak lr
+    grad_clip: float = 1.0
+    max_minutes: float = 45.0  # [min] wall-clock cap of one training run (0: none)
+    sampler: str = "balanced"  # bucket weighting (eta_bench.data.buckets.frame_weights): balanced | max
+
+    def __post_init__(self):
+        for f in ("epochs", "batch_size"):
+            if getattr(self, f) < 1:
+                raise ValueError(f"train.{f} must be >= 1, got {getattr(self, f)}")
+        if self.sampler not in ("balanced", "max"):
+            raise ValueError(f"train.sampler must be balanced or max, got {self.sampler!r}")
+        if self.lr <= 0 or self.lr_encoder < 0:
+            raise ValueError("train.lr must be > 0 and train.lr_encoder >= 0")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Waypoints -> (acc, steer). Target speed = |wp1 - wp0| / 0.5 s (released code).
+
+    steer = "path": pure pursuit on the predicted path at control.lookahead(speed) (default: the
+    path is speed-independent, so the aim stays well defined when the waypoints bunch up at low
+    speed); "pid": PID on the angle to the midpoint of the first two waypoints (released code).
+    """
+
+    steer: str = "path"
+    speed_kp: float = 1.5  # [1/s] acc [m/s2] per m/s of speed error
+    speed_ki: float = 0.3  # on the mean error of the last `window` ticks
+    speed_kd: float = 0.0
+    steer_kp: float = 2.0  # steering control per rad of aim angle ("pid" only)
+    steer_ki: float = 0.3
+    steer_kd: float = 0.2
+    window: int = 20  # [ticks] PID integral/derivative window (released code: 20)
+    brake_speed: float = 0.4  # [m/s] target speeds below this brake
+    brake_control: float = -1.0  # acc control when braking (-1 = -5 m/s2)
+    acc_max: float = 2.5  # [m/s2]
+    dec_max: float = 4.0  # [m/s2] PID deceleration limit (without the brake flag)
+
+    def __post_init__(self):
+        if self.steer not in ("path", "pid"):
+            raise ValueError(f"controller.steer must be path or pid, got {self.steer!r}")
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    threads: int = 1  # torch intra-op threads of the critical path (main thread)
+    large_threads: int = 1  # intra-op threads of the f_large worker thread
+    max_batch: int = 8  # frames the worker encodes in one batch at most
+    delta: float = 0.5  # [s] age of the frame f_large sees in the async variants
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """One variant: agents/<name>.toml. `model`/`kind`/`mlp` are the architecture a checkpoint must
+    match; the rest may change without retraining."""
+
+    name: str
+    kind: str = "eta"  # eta | mlp | encoder (the pre-training run)
+    checkpoint: str = ""  # checkpoint stem under agents/ ("": the name; F uses "async")
+    test_features: str = ""  # "" or "gt": replace the forecast by f_large(frame t) at test (F)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    mlp: MlpConfig = field(default_factory=MlpConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+
+    def __post_init__(self):
+        if self.kind not in ("eta", "mlp", "encoder"):
+            raise ValueError(f"kind must be eta, mlp or encoder, got {self.kind!r}")
+        if self.test_features not in ("", "gt"):
+            raise ValueError(f"test_features must be '' or 'gt', got {self.test_features!r}")
+        if self.test_features == "gt" and self.model.features not in ("async", "forecast"):
+            raise ValueError("test_features = 'gt' needs a forecasting model (features async or forecast)")
+
+    @property
+    def checkpoint_name(self) -> str:
+        return self.checkpoint or self.name
+
+    @property
+    def is_async(self) -> bool:
+        """Whether f_large runs off the critical path (on the frame of t - delta)."""
+        return self.kind == "eta" and self.model.uses_forecast and self.test_features != "gt"
+
+    def architecture(self) -> dict:
+        d = {"kind": self.kind}
+        d.update({"model": dataclasses.asdict(self.model)} if self.kind != "mlp"
+                 else {"mlp": dataclasses.asdict(self.mlp)})
+        return d
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+_SECTIONS = {"model": ModelConfig, "mlp": MlpConfig, "loss": LossConfig, "train": TrainConfig,
+             "controller": ControllerConfig, "runtime": RuntimeConfig}
+_MODEL_SUB = {"encoder": EncoderConfig, "action": ActionConfig, "forecast": ForecastConfig}
+
+
+def _build(cls, d: dict, where: str):
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ConfigError(f"{where}: unknown field(s) {', '.join(unknown)} (known: {', '.join(sorted(names))})")
+    return cls(**d)
+
+
+def config_from_dict(d: dict, where: str = "config") -> AgentConfig:
+    """An AgentConfig from the nested dict of a TOML file or a saved resolved config."""
+    d = dict(d)
+    try:
+        top = dict(d.pop("agent", {}))
+        for k in ("name", "kind", "checkpoint", "test_features"):
+            if k in d:
+                top[k] = d.pop(k)
+        kw = {}
+        for sec, cls in _SECTIONS.items():
+            if sec not in d:
+                continue
+            sub = dict(d.pop(sec))
+            if sec == "model":
+                for k, c in _MODEL_SUB.items():
+                    if k in sub:
+                        sub[k] = _build(c, sub[k], f"{where} [model.{k}]")
+            kw[sec] = _build(cls, sub, f"{where} [{sec}]")
+        if d:
+            raise ConfigError(f"{where}: unknown section(s) {', '.join(sorted(d))}")
+        return _build(AgentConfig, {**top, **kw}, f"{where} [agent]")
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def load_config(name: str, config_dir: str | Path | None = None) -> AgentConfig:
+    """agents/<name>.toml, resolved."""
+    path = Path(config_dir or AGENTS_DIR) / f"{name}.toml"
+    if not path.is_file():
+        raise ConfigError(f"no config {path} (variants: {', '.join(VARIANTS)}, encoder)")
+    with open(path, "rb") as f:
+        d = tomllib.load(f)
+    d.setdefault("agent", {}).setdefault("name", name)
+    return config_from_dict(d, str(path))
+
+
+def tiny(cfg: AgentConfig, **train) -> AgentConfig:
+    """The same variant shrunk for tests: 6-block 32-wide encoder, 2-layer 32-wide action model."""
+    m = cfg.model
+    model = dataclasses.replace(
+        m, encoder=dataclasses.replace(m.encoder, dim=32, depth=6, heads=2),
+        action=ActionConfig(dim=32, depth=2, heads=2), forecast=ForecastConfig(depth=2, heads=2))
+    tr = dataclasses.replace(cfg.train, **{"batch_size": 8, "warmup_steps": 2, "max_minutes": 0.0, **train})
+    return dataclasses.replace(cfg, model=model, mlp=MlpConfig(hidden=32, depth=2), train=tr)
+
+
+# --- checkpoints ---------------------------------------------------------------------------------------
+
+def build_model(cfg: AgentConfig) -> nn.Module:
+    if cfg.kind == "mlp":
+        return MlpModel(cfg.mlp.hidden, cfg.mlp.depth)
+    return EtaModel(cfg.model)
+
+
+def save_checkpoint(path: str | Path, model: nn.Module, cfg: AgentConfig, extra: dict | None = None) -> Path:
+    """fp16 state dict + the architecture it belongs to (a few MB)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sd = {k: (v.detach().cpu().half() if v.is_floating_point() else v.detach().cpu())
+          for k, v in model.state_dict().items()}
+    torch.save({"format": CHECKPOINT_FORMAT, "name": cfg.name, "architecture": cfg.architecture(),
+                "config": cfg.to_dict(), "extra": extra or {}, "state_dict": sd}, path)
+    return path
+
+
+def _diff(a, b, prefix="") -> str | None:
+    """The first field where two nested dicts differ, as 'path: x in the checkpoint but y in the config'."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b)):
+            if k not in a or k not in b:
+                return f"{prefix}{k}: {'missing' if k not in a else a[k]!r} in the checkpoint but " \
+                       f"{'missing' if k not in b else b[k]!r} in the config"
+            d = _diff(a[k], b[k], f"{prefix}{k}.")
+            if d:
+                return d
+        return None
+    if a != b and not (isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)) and list(a) == list(b)):
+        return f"{prefix.rstrip('.')}: {a!r} in the checkpoint but {b!r} in the config"
+    return None
+
+
+def _read(path: Path) -> dict:
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} not found")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise CheckpointError(f"checkpoint {path} is unreadable: {type(exc).__name__}: "
+                              f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
+    if not isinstance(ck, dict) or "state_dict" not in ck or "architecture" not in ck:
+        raise CheckpointError(f"checkpoint {path} is not an eta-bench checkpoint (no architecture/state_dict)")
+    return ck
+
+
+def load_checkpoint(path: str | Path, model: nn.Module, cfg: AgentConfig) -> dict:
+    """Load weights into `model`; CheckpointError (one line) when they do not match `cfg`."""
+    path = Path(path)
+    ck = _read(path)
+    d = _diff(ck["architecture"], cfg.architecture())
+    if d:
+        raise CheckpointError(f"checkpoint {path} does not match config {cfg.name}: {d}")
+    _load_state(path, model, ck["state_dict"])
+    return ck
+
+
+def _load_state(path: Path, model: nn.Module, sd: dict) -> None:
+    own = model.state_dict()
+    missing = sorted(set(own) - set(sd))
+    unexpected = sorted(set(sd) - set(own))
+    if missing or unexpected:
+        raise CheckpointError(f"checkpoint {path} does not match its model: "
+                              f"missing {missing[:3]}, unexpected {unexpected[:3]}")
+    for k, v in sd.items():
+        if tuple(v.shape) != tuple(own[k].shape):
+            raise CheckpointError(f"checkpoint {path} does not match its model: {k} has shape "
+                                  f"{tuple(v.shape)} in the checkpoint but {tuple(own[k].shape)} in the model")
+    model.load_state_dict({k: v.to(own[k].dtype) for k, v in sd.items()})
+
+
+def save_encoder(path: str | Path, encoder: nn.Module, enc_cfg: EncoderConfig, extra: dict | None = None) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sd = {k: v.detach().cpu().half() for k, v in encoder.state_dict().items()}
+    torch.save({"format": CHECKPOINT_FORMAT, "name": "encoder",
+                "architecture": {"encoder": dataclasses.asdict(enc_cfg)}, "extra": extra or {},
+                "state_dict": sd}, path)
+    return path
+
+
+def load_encoder_state(path: str | Path, enc_cfg: EncoderConfig) -> dict:
+    """The pre-trained large encoder's state dict (float32), checked against enc_cfg."""
+    path = Path(path)
+    ck = _read(path)
+    d = _diff(ck["architecture"], {"encoder": dataclasses.asdict(enc_cfg)})
+    if d:
+        raise CheckpointError(f"pre-trained encoder {path} does not match the config: {d}")
+    return {k: v.float() for k, v in ck["state_dict"].items()}
+
+
+# --- the controller ----------------------------------------------------------------------------------
+
+class PID:
+    """PID with the integral and derivative over a window of recent errors (released code's)."""
+
+    def __init__(self, kp: float, ki: float, kd: float, window: int):
+        self.kp, self.ki, self.kd = kp, ki, kd
+        self.errors = collections.deque([0.0] * window, maxlen=window)
+
+    def step(self, error: float) -> float:
+        self.errors.append(error)
+        integral = float(np.mean(self.errors))
+        derivative = self.errors[-1] - self.errors[-2] if len(self.errors) > 1 else 0.0
+        return self.kp * error + self.ki * integral + self.kd * derivative
+
+
+class WaypointController:
+    """Predicted waypoints and path (ego frame, x forward, y right) -> (acc, steer) in [-1, 1]."""
+
+    def __init__(self, cfg: ControllerConfig):
+        self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        c = self.cfg
+        self.speed_pid = PID(c.speed_kp, c.speed_ki, c.speed_kd, c.window)
+        self.steer_pid = PID(c.steer_kp, c.steer_ki, c.steer_kd, c.window)
+
+    def target_speed(self, waypoints: np.ndarray) -> float:
+        return float(np.linalg.norm(waypoints[1] - waypoints[0]) / WAYPOINT_DT)
+
+    def __call__(self, waypoints: np.ndarray, path: np.ndarray, speed: float) -> np.ndarray:
+        c = self.cfg
+        v_target = self.target_speed(waypoints)
+        acc_ms2 = float(np.clip(self.speed_pid.step(v_target - speed), -c.dec_max, c.acc_max))
+        acc = c.brake_control if v_target < c.brake_speed else control.accel_control(acc_ms2)
+        if c.steer == "pid":
+            aim = 0.5 * (waypoints[0] + waypoints[1])
+            angle = math.atan2(aim[1], aim[0]) if np.hypot(*aim) > 0.5 else 0.0  # [rad] y right: > 0 right
+            steer = self.steer_pid.step(angle)
+        else:
+            pts = np.concatenate([np.zeros((1, 2)), path], 0)
+            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+            if s[-1] < 1e-3:
+                steer = 0.0
+            else:
+                steer = control.pursuit_steer(control.point_ahead(pts, s, 0.0, control.lookahead(speed)))
+        return np.clip(np.nan_to_num(np.array([acc, steer], dtype=float)), -1.0, 1.0)
+
+
+# --- f_large off the critical path ---------------------------------------------------------------------
+
+class CallRecorder(nn.Module):
+    """Wraps an encoder; every call records (thread id, batch size, seconds). Tests use it to show
+    that the critical path never calls f_large, and that the worker batches frames."""
+
+    def __init__(self, module: nn.Module, keep: int = 100_000):
+        super().__init__()
+        self.module = module
+        self.calls: collections.deque = collections.deque(maxlen=keep)
+        self._lock = threading.Lock()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        t0 = time.perf_counter()
+        y = self.module(x)
+        with self._lock:
+            self.calls.append((threading.get_ident(), int(x.shape[0]), time.perf_counter() - t0))
+        return y
+
+    def frames_per_s(self) -> float | None:
+        with self._lock:
+            calls = list(self.calls)
+        busy = sum(c[2] for c in calls)
+        return sum(c[1] for c in calls) / busy if busy > 0 else None
+
+
+class LargeEncoderEngine:
+    """A worker thread that encodes queued frames with f_large, several at once when several wait,
+    into a feature cache keyed by frame time [ms]. torch releases the GIL inside its ops, so the
+    worker computes on another core while the main thread runs the critical path.
+
+    Frames that can no longer be the freshest usable one for any tick are dropped unencoded, so the
+    worker never falls behind by more than a batch.
+    """
+
+    def __init__(self, encode: Callable[[torch.Tensor], torch.Tensor], max_batch: int = 8, threads: int = 1):
+        self.encode, self.max_batch, self.threads = encode, max_batch, threads
+        self._cv = threading.Condition()
+        self._queue: collections.deque = collections.deque()  # (epoch, key, image (3, H, W))
+        self._cache: dict[int, torch.Tensor] = {}
+        self._want = -math.inf  # frames older than the newest one at or before this key are useless
+        self._epoch = 0
+        self._stop = False
+        self.batch_sizes: list[int] = []
+        self.dropped = 0
+        self._thread = threading.Thread(target=self._run, name="eta-large-encoder", daemon=True)
+        self._thread.start()
+
+    def reset(self) -> None:
+        """A new route: frame times restart; in-flight results of the old route are discarded."""
+        with self._cv:
+            self._epoch += 1
+            self._queue.clear()
+            self._cache.clear()
+            self._want = -math.inf
+
+    def submit(self, key: int, image: torch.Tensor) -> None:
+        with self._cv:
+            self._queue.append((self._epoch, key, image))
+            self._cv.notify_all()
+
+    def lookup(self, want: int) -> tuple[int, torch.Tensor] | None:
+        """The features of frame `want`; else the newest frame before it; else the earliest one
+        cached (the first ticks of a route); None if nothing is cached yet."""
+        with self._cv:
+            self._want = max(self._want, want)
+            if not self._cache:
+                return None
+            keys = sorted(self._cache)
+            older = [k for k in keys if k <= want]
+            k = older[-1] if older else keys[0]
+            for old in older[:-1]:  # never needed again
+                del self._cache[old]
+            return k, self._cache[k]
+
+    def wait_any(self, timeout: float = 60.0) -> None:
+        """Block until some frame of this route is encoded (only the very first tick does this)."""
+        with self._cv:
+            if not self._cv.wait_for(lambda: bool(self._cache) or self._stop, timeout):
+                raise RuntimeError(f"f_large worker produced nothing in {timeout:.0f} s")
+
+    def close(self) -> None:
+        with self._cv:
+            self._stop = True
+            self._cv.notify_all()
+        self._thread.join(timeout=10.0)
+
+    def _take(self) -> list[tuple[int, torch.Tensor]]:
+        q = self._queue
+        # Among the queued frames at or before the wanted key only the newest can still be used.
+        stale = [i for i, (e, k, _) in enumerate(q) if e == self._epoch and k <= self._want]
+        drop = set(stale[:-1]) | {i for i, (e, _, _) in enumerate(q) if e != self._epoch}
+        if drop:
+            self.dropped += len(drop)
+            kept = [item for i, item in enumerate(q) if i not in drop]
+            q.clear()
+            q.extend(kept)
+        batch = []
+        while q and len(batch) < self.max_batch:
+            _, k, img = q.popleft()
+            batch.append((k, img))
+        return batch
+
+    def _run(self) -> None:
+        torch.set_num_threads(self.threads)
+        while True:
+            with self._cv:
+                self._cv.wait_for(lambda: self._queue or self._stop)
+                if self._stop:
+                    return
+                epoch = self._epoch
+                batch = self._take()
+            if not batch:
+                continue
+            with torch.inference_mode():
+                feats = self.encode(torch.stack([img for _, img in batch]))
+            with self._cv:
+                self.batch_sizes.append(len(batch))
+                if epoch == self._epoch:
+                    for (k, _), f in zip(batch, feats):
+                        self._cache[k] = f[None]
+                    self._cv.notify_all()
+
+
+# --- the agents -----------------------------------------------------------------------------------
+
+class LearnedAgent(Agent, nn.Module):
+    """Shared by the learned agents: config, weights, controller, latency of the critical path."""
+
+    sensors = ("camera",)
+    privileged = False
+
+    def __init__(self, cfg: AgentConfig, checkpoint: str | Path | bool | None = None):
+        nn.Module.__init__(self)
+        self.cfg = cfg
+        self.name = cfg.name
+        torch.set_num_threads(cfg.runtime.threads)
+        self.model = build_model(cfg).eval()
+        self.weights = "untrained"
+        if checkpoint is not False:
+            path = Path(checkpoint) if checkpoint not in (None, True) else AGENTS_DIR / f"{cfg.checkpoint_name}.pt"
+            if not path.is_file():
+                raise CheckpointError(f"checkpoint {path} not found: train it with "
+                                      f"`eta-bench train --agent {cfg.checkpoint_name}`")
+            load_checkpoint(path, self.model, cfg)
+            self.weights = str(path)
+        self.controller = WaypointController(cfg.controller)
+        self.predicted_path: np.ndarray | None = None
+        self._latency: list[float] = []
+
+    def reset(self, route=None) -> None:
+        self.controller.reset()
+        self._latency = []
+        self.predicted_path = None
+
+    def last_latency_ms(self) -> float | None:
+        return self._latency[-1] if self._latency else None
+
+    def _large_fps(self) -> float | None:
+        return None
+
+    def info(self) -> dict:
+        t = np.array(self._latency[WARMUP_TICKS:] if len(self._latency) > WARMUP_TICKS else self._latency)
+        med = float(np.median(t)) if t.size else None
+        p95 = float(np.percentile(t, 95)) if t.size else None
+        return {"latency_ms_median": med, "latency_ms_p95": p95, "median_ms": med, "p95_ms": p95,
+                "large_encoder_frames_per_s": self._large_fps(),
+                "mode": "async" if self.cfg.is_async else "sync", "weights": self.weights}
+
+    def _control(self, res: torch.Tensor, speed: float) -> np.ndarray:
+        wp, path = residuals_to_action(res.float())
+        wp, path = wp[0].numpy().astype(float), path[0].numpy().astype(float)
+        self.predicted_path = wp
+        return self.controller(wp, path, speed)
+
+
+def _inputs(obs: Observation):
+    img = torch.from_numpy(np.ascontiguousarray(obs.images["camera"])).permute(2, 0, 1).contiguous()
+    speed = torch.tensor([float(obs.speed)], dtype=torch.float32)
+    tp = torch.as_tensor(np.asarray(obs.target_points, dtype=np.float32)).reshape(1, 2, 2)
+    return img, speed, tp
+
+
+class EtaAgent(LearnedAgent):
+    """Base, async and the ablations. Sync variants run everything in act(). Async variants:
+
+    every frame goes to the f_large worker; at tick t the forecaster reads the cached features of
+    the frame of t - delta (10 ticks at 20 Hz) with the conditioning of that tick (the action this
+    agent predicted then, speed, target points). Before that frame exists (the first 0.5 s of a
+    route) the earliest cached frame stands in, and at the very first tick act() waits once for the
+    worker to encode frame 0 (left out of the latency: the first ticks are warm-up anyway). If the
+    worker lags, the newest older frame is used (counted in info()["stale_ticks"]).
+    Critical path (timed): frame to tensor, f_small, f_forecast, f_action, controller; the mask
+    head is training-only.
+    """
+
+    def __init__(self, cfg: AgentConfig, checkpoint: str | Path | bool | None = None):
+        super().__init__(cfg, checkpoint)
+        m = self.model
+        self.large = CallRecorder(m.large) if m.large is not None else None
+        self.engine = (LargeEncoderEngine(lambda x: m.pool(self.large(x)), cfg.runtime.max_batch,
+                                          cfg.runtime.large_threads) if cfg.is_async else None)
+        self._history: dict[int, tuple] = {}  # frame key [ms] -> (residuals, speed, target points)
+        self.stale_ticks = 0
+        self.waited_ms = 0.0
+        self.last_feature_key: int | None = None  # [ms] frame time of the f_large features used
+
+    def reset(self, route=None) -> None:
+        super().reset(route)
+        self._history.clear()
+        self.stale_ticks = 0
+        if self.engine is not None:
+            self.engine.reset()
+
+    def close(self) -> None:
+        if self.engine is not None:
+            self.engine.close()
+            self.engine = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def _large_fps(self) -> float | None:
+        return self.large.frames_per_s() if self.large is not None else None
+
+    def info(self) -> dict:
+        d = super().info()
+        d["stale_ticks"] = self.stale_ticks
+        if self.engine is not None:
+            bs = self.engine.batch_sizes
+            d["large_batch_mean"] = float(np.mean(bs)) if bs else None
+            d["large_batch_max"] = int(max(bs)) if bs else None
+            d["large_frames_dropped"] = self.engine.dropped
+        return d
+
+    @torch.inference_mode()
+    def act(self, obs: Observation) -> np.ndarray:
+        t0 = time.perf_counter()
+        waited = 0.0
+        m, cfg = self.model, self.cfg
+        img, speed, tp = _inputs(obs)
+        key = int(round(obs.time * 1000.0))
+        feats = cfg.model.features if cfg.test_features != "gt" else "gt"
+        visual = []
+        if self.engine is not None:
+            self.engine.submit(key, img)
+            want = key - int(round(cfg.runtime.delta * 1000.0))
+            got = self.engine.lookup(want)
+            if got is None:
+                tw = time.perf_counter()
+                self.engine.wait_any()
+                waited = time.perf_counter() - tw
+                got = self.engine.lookup(want)
+            k, past = got
+            self.last_feature_key = k
+            if k != want and want >= 0:
+                self.stale_ticks += 1
+            res_p, speed_p, tp_p = self._history.get(k) or self._prior(speed, tp)
+            visual.append(m.forecast(past, res_p, speed_p, tp_p))
+        elif feats in ("large", "gt"):
+            visual.append(m.pool(self.large(img[None])))
+        if feats in ("small", "async", "gt"):
+            visual.append(m.pool(m.encode_small(img[None])))
+        res, _ = m.decode(visual, speed, tp)
+        if self.engine is not None:
+            self._history[key] = (res, speed, tp)
+            for old in [h for h in self._history if h < key - 2000 * cfg.runtime.delta]:
+                del self._history[old]
+        ctrl = self._control(res, float(obs.speed))
+        self._latency.append(1000.0 * (time.perf_counter() - t0 - waited))
+        self.waited_ms += 1000.0 * waited
+        return ctrl
+
+    @staticmethod
+    def _prior(speed: torch.Tensor, tp: torch.Tensor):
+        """Conditioning of a frame without a predicted action (the first tick): straight ahead
+        at the current speed."""
+        v = float(speed[0])
+        wp = torch.zeros(1, N_WAYPOINTS, 2)
+        wp[0, :, 0] = v * WAYPOINT_DT * torch.arange(1, N_WAYPOINTS + 1)
+        path = torch.zeros(1, N_PATH, 2)
+        path[0, :, 0] = torch.arange(N_PATH, dtype=torch.float32) + 2.5
+        return action_to_residuals(wp, path), speed, tp
+
+
+class MlpAgent(LearnedAgent):
+    """Blind baseline: no camera."""
+
+    sensors = ()
+
+    @torch.inference_mode()
+    def act(self, obs: Observation) -> np.ndarray:
+        t0 = time.perf_counter()
+        speed = torch.tensor([float(obs.speed)])
+        tp = torch.as_tensor(np.asarray(obs.target_points, dtype=np.float32)).reshape(1, 2, 2)
+        res = self.model(speed, tp, torch.tensor([int(obs.command)]))
+        ctrl = self._control(res, float(obs.speed))
+        self._latency.append(1000.0 * (time.perf_counter() - t0))
+        return ctrl
+
+
+def make_agent(name: str, config: AgentConfig | None = None, checkpoint: str | Path | bool | None = None,
+               config_dir: str | Path | None = None) -> LearnedAgent:
+    """A variant by name. checkpoint: None = agents/<checkpoint name>.pt (CheckpointError if
+    missing), a path, or False for untrained weights (tests, latency benches)."""
+    cfg = config or load_config(name, config_dir)
+    if cfg.kind == "encoder":
+        raise AgentError(f"{name} is the encoder pre-training run, not an agent")
+    return (MlpAgent if cfg.kind == "mlp" else EtaAgent)(cfg, checkpoint)
+
+
+def _factory(name: str):
+    return lambda: make_agent(name)
+
+
+for _name in VARIANTS:
+    register_agent(_name)(_factory(_name))
+
+
+# --- latency side by side ----------------------------------------------------------------------------
+
+def synthetic_observations(ticks: int, seed: int = 0):
+    """A stream of observations at 20 Hz with changing random-ish frames (no simulator)."""
+    rng = np.random.default_rng(seed)
+    base = rng.integers(0, 255, (128, 256, 3), dtype=np.uint8)
+    for t in range(ticks):
+        img = np.roll(base, 2 * t, axis=1)
+        yield Observation(tick=t, time=t * DT, speed=5.0 + 0.01 * t, pose=np.zeros(3),
+                          target_points=np.array([[10.0, 0.5], [30.0, 1.0]]), command=4,
+                          progress=0.0, route=None, images={"camera": img})
+
+
+def bench_agents(ticks: int = 100, agents: list[str] | None = None, hz: float | None = 20.0,
+                 config_dir: str | Path | None = None) -> list[dict]:
+    """Times every variant in this process on the same synthetic observation stream.
+
+    hz: pace the stream in real time (a 20 Hz camera; None: back to back). Trained weights are used
+    where agents/<name>.pt exists, untrained ones otherwise (latency does not depend on them; the
+    "weights" field says which).
+    """
+    rows = []
+    for name in agents or list(VARIANTS):
+        cfg = load_config(name, config_dir)
+        path = AGENTS_DIR / f"{cfg.checkpoint_name}.pt"
+        agent = make_agent(name, cfg, checkpoint=path if path.is_file() else False)
+        agent.reset(None)
+        try:
+            t_next = time.perf_counter()
+            for obs in synthetic_observations(ticks):
+                agent.act(obs)
+                if hz:
+                    t_next += 1.0 / hz
+                    time.sleep(max(0.0, t_next - time.perf_counter()))
+            info = agent.info()
+        finally:
+            agent.close()
+        rows.append({"agent": name, "latency_ms_median": info["latency_ms_median"],
+                     "latency_ms_p95": info["latency_ms_p95"],
+                     "large_encoder_frames_per_s": info["large_encoder_frames_per_s"],
+                     "mode": info["mode"], "weights": "trained" if info["weights"] != "untrained" else "untrained",
+                     "params": n_params(agent.model)})
+    return rows
+
+
+def model_sizes(config_dir: str | Path | None = None) -> dict[str, dict]:
+    """Parameter counts per part of each variant."""
+    out = {}
+    for name in VARIANTS:
+        m = build_model(load_config(name, config_dir))
+        parts = {"total": n_params(m)}
+        for part in ("large", "small", "forecaster", "action", "mask_head"):
+            if hasattr(m, part):
+                parts[part] = n_params(getattr(m, part))
+        out[name] = parts
+    return out
+
+
+if __name__ == "__main__":  # python -m eta_bench.agents.eta: the latency bench
+    print(json.dumps(bench_agents(), indent=1))

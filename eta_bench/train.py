@@ -1,0 +1,258 @@
+"""Training of the ETA variants (and the encoder pre-training they start from), top to bottom."""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import random
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
+
+from eta_bench.agents.eta import (PRETRAINED, AgentConfig, CheckpointError, build_model, load_config,
+                                  load_encoder_state, save_checkpoint, save_encoder)
+from eta_bench.agents.models import N_PATH, N_WAYPOINTS
+
+LOSS_COLUMNS = ("step", "epoch", "lr", "loss", "waypoints", "path", "mask", "forecast", "seconds")
+
+
+class TrainError(ValueError):
+    """A training run that cannot start; the message says why and what to do."""
+
+
+def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "cpu",
+          out_dir: str | Path = "agents", seed: int = 0, max_minutes: float | None = None,
+          progress: bool = True, *, config: AgentConfig | None = None,
+          encoder_init: str | Path | None = "auto", config_dir: str | Path | None = None) -> Path:
+    """Train one variant (or, for agent_name "encoder", pre-train the shared large encoder) and
+    return the checkpoint path: <out_dir>/<name>.pt (encoder: <out_dir>/encoder_pretrained.pt),
+    with <stem>.config.json (the resolved config), <stem>.loss.csv and <stem>.loss.png beside it.
+
+    data_dir: a collected demonstration folder, or any Dataset of that sample format.
+    epochs / max_minutes: override the config's (max_minutes 0: no cap).
+    encoder_init: "auto" = <out_dir>/encoder_pretrained.pt (required), a path, or None (scratch).
+    Same seed on the same CPU -> the same loss curve.
+    """
+    from tqdm import tqdm
+
+    # --- config -------------------------------------------------------------------------------
+    cfg = config or load_config(agent_name, config_dir)
+    if cfg.checkpoint and cfg.checkpoint != cfg.name:
+        raise TrainError(f"{cfg.name} has no checkpoint of its own: it tests the checkpoint of "
+                         f"'{cfg.checkpoint}' (train that one)")
+    tc = cfg.train
+    epochs = int(epochs or tc.epochs)
+    max_minutes = tc.max_minutes if max_minutes is None else max_minutes
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(tc, epochs=epochs, max_minutes=float(max_minutes)))
+    out = Path(out_dir)
+    ckpt_path = out / (PRETRAINED if cfg.kind == "encoder" else f"{cfg.name}.pt")
+    stem = ckpt_path.with_suffix("")
+
+    # --- seeding ------------------------------------------------------------------------------
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+    # --- data: the demonstrations, drawn by the bucket-weighted sampler -----------------------
+    ds = open_dataset(data_dir)
+    weights = torch.as_tensor(sample_weights(ds, tc.sampler), dtype=torch.double)
+    n_samples = tc.samples_per_epoch or len(ds)
+    gen = torch.Generator()
+    gen.manual_seed(seed)
+    sampler = WeightedRandomSampler(weights, num_samples=n_samples, replacement=True, generator=gen)
+    loader = DataLoader(ds, batch_size=tc.batch_size, sampler=sampler, num_workers=0, drop_last=True)
+    if len(loader) == 0:
+        raise TrainError(f"{n_samples} samples per epoch is less than one batch of {tc.batch_size}")
+
+    # --- model: both encoders from the ONE pre-trained large encoder --------------------------
+    model = build_model(cfg)
+    if cfg.kind == "eta" and encoder_init is not None:
+        enc_path = out / PRETRAINED if encoder_init == "auto" else Path(encoder_init)
+        if not enc_path.is_file():
+            raise TrainError(f"pre-trained encoder {enc_path} not found: run "
+                             f"`eta-bench train --agent encoder` (pretrain_encoder) first")
+        model.init_encoders(load_encoder_state(enc_path, cfg.model.encoder))
+    model.to(device).train()
+
+    # --- optimiser: AdamW, encoders at lr_encoder, heads at lr; warm-up + cosine (restarts) ---
+    enc_ids = {id(p) for name in ("large", "small") if getattr(model, name, None) is not None
+               for p in getattr(model, name).parameters()}
+    groups = [{"params": [p for p in model.parameters() if id(p) not in enc_ids], "lr": tc.lr}]
+    if enc_ids:
+        groups.append({"params": [p for p in model.parameters() if id(p) in enc_ids], "lr": tc.lr_encoder})
+    opt = torch.optim.AdamW(groups, weight_decay=tc.weight_decay)
+    steps_per_epoch = len(loader)
+    cycle = (tc.cycle_epochs or epochs) * steps_per_epoch
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, tc.warmup_steps, cycle, tc.min_lr_ratio))
+
+    # --- loop -----------------------------------------------------------------------------------
+    rows: list[dict] = []
+    t0 = time.perf_counter()
+    deadline = t0 + 60.0 * max_minutes if max_minutes else math.inf
+    stopped = False
+    step = 0
+    bar = tqdm(total=epochs * steps_per_epoch, desc=f"train {cfg.name}", disable=not progress, unit="step")
+    for epoch in range(epochs):
+        for batch in loader:
+            batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
+            losses = model.losses(batch, forecast_weight=cfg.loss.forecast, mask_weight=cfg.loss.mask)
+            opt.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+            opt.step()
+            sched.step()
+            step += 1
+            row = {"step": step, "epoch": epoch, "lr": opt.param_groups[0]["lr"],
+                   "seconds": time.perf_counter() - t0}
+            row.update({k: float(losses[k].detach()) if k in losses else "" for k in LOSS_COLUMNS[3:8]})
+            rows.append(row)
+            bar.update(1)
+            bar.set_postfix(loss=f"{row['loss']:.3f}", epoch=epoch)
+            if time.perf_counter() > deadline:
+                stopped = True
+                break
+        if stopped:
+            break
+    bar.close()
+
+    # --- checkpoint, resolved config, loss curves -------------------------------------------------
+    model.to("cpu").eval()
+    extra = {"steps": step, "epochs_done": step / steps_per_epoch, "seed": seed, "device": device,
+             "stopped_by_time_cap": stopped, "minutes": (time.perf_counter() - t0) / 60.0,
+             "samples": len(ds)}
+    if cfg.kind == "encoder":
+        save_encoder(ckpt_path, model.large, cfg.model.encoder, extra)
+    else:
+        save_checkpoint(ckpt_path, model, cfg, extra)
+    with open(f"{stem}.config.json", "w") as f:
+        json.dump({"config": cfg.to_dict(), "run": extra}, f, indent=1)
+    write_loss_curves(rows, Path(f"{stem}.loss.csv"), Path(f"{stem}.loss.png"), title=cfg.name)
+    return ckpt_path
+
+
+def pretrain_encoder(data_dir, epochs: int | None = None, device: str = "cpu", out_dir: str | Path = "agents",
+                     seed: int = 0, max_minutes: float | None = None, progress: bool = True,
+                     config: AgentConfig | None = None) -> Path:
+    """The large encoder + a light (1-layer) action head and mask head trained on the
+    demonstrations (the role CLIP plays in the paper) -> <out_dir>/encoder_pretrained.pt."""
+    return train("encoder", data_dir, epochs, device, out_dir, seed, max_minutes, progress,
+                 config=config, encoder_init=None)
+
+
+def lr_factor(step: int, warmup: int, cycle: int, floor: float) -> float:
+    """Linear warm-up over `warmup` steps, then cosine from 1 to `floor` restarting every `cycle`."""
+    if step < warmup:
+        return (step + 1) / warmup
+    s = (step - warmup) % max(cycle - warmup, 1) if cycle > warmup else 0
+    return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * s / max(cycle - warmup, 1)))
+
+
+def open_dataset(data_dir) -> Dataset:
+    if isinstance(data_dir, Dataset):
+        return data_dir
+    if data_dir is None or not Path(data_dir).is_dir():
+        raise TrainError(f"no demonstration folder {data_dir} (collect one with eta_bench.data.collect)")
+    from eta_bench.data.dataset import DemoDataset
+
+    return DemoDataset(data_dir)
+
+
+def sample_weights(ds: Dataset, mode: str = "balanced") -> np.ndarray:
+    """Per-sample weights from the buckets (the data package's table of bucket weights)."""
+    from eta_bench.data.buckets import frame_weights
+
+    flags = getattr(ds, "bucket_flags", None)
+    if flags is None:
+        flags = np.stack([np.asarray(ds[i]["buckets"], dtype=bool) for i in range(len(ds))])
+    return frame_weights(flags, mode)
+
+
+def write_loss_curves(rows: list[dict], csv_path: Path, png_path: Path, title: str = "") -> None:
+    with open(csv_path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(LOSS_COLUMNS))
+        w.writeheader()
+        w.writerows(rows)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    steps = np.array([r["step"] for r in rows])
+    for k in ("loss", "waypoints", "path", "mask", "forecast"):
+        v = np.array([r[k] if r[k] != "" else np.nan for r in rows], dtype=float)
+        if np.isfinite(v).any():
+            ax.plot(steps, _smooth(v), label=k, lw=1.5 if k == "loss" else 1.0)
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss (weighted)")
+    ax.set_yscale("log")
+    ax.set_title(f"{title}: training loss (moving average)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=100)
+    plt.close(fig)
+
+
+def _smooth(v: np.ndarray, k: int = 20) -> np.ndarray:
+    if len(v) < k:
+        return v
+    c = np.convolve(np.nan_to_num(v), np.ones(k) / k, mode="valid")
+    return np.concatenate([np.full(k - 1, np.nan), c])
+
+
+class SyntheticDemos(Dataset):
+    """An in-memory dataset in the demonstration format (for tests and timing without data).
+
+    A bright vertical bar's column encodes the road's curvature; the waypoints follow that curve
+    at the sample's speed, so the task is learnable from the image and speed.
+    """
+
+    def __init__(self, n: int = 64, seed: int = 0, height: int = 128, width: int = 256):
+        from eta_bench.data.buckets import BUCKETS
+
+        g = np.random.default_rng(seed)
+        self.n, self.h, self.w = n, height, width
+        self.curv = g.uniform(-0.05, 0.05, n)  # [1/m]
+        self.speed = g.uniform(0.0, 10.0, n)  # [m/s]
+        self.bucket_flags = g.random((n, len(BUCKETS))) < 0.2
+        self.seed = seed
+
+    def __len__(self) -> int:
+        return self.n
+
+    def _image(self, curv: float) -> torch.Tensor:
+        img = torch.full((3, self.h, self.w), 60, dtype=torch.uint8)
+        c = int((curv + 0.05) / 0.1 * (self.w - 16))
+        img[:, self.h // 2:, c:c + 16] = 230
+        return img
+
+    @staticmethod
+    def _action(curv: float, speed: float) -> tuple[torch.Tensor, torch.Tensor]:
+        s_wp = speed * 0.5 * np.arange(1, N_WAYPOINTS + 1)
+        s_path = 2.5 + np.arange(N_PATH, dtype=float)
+
+        def arc(s):
+            return np.stack([s, 0.5 * curv * s ** 2], 1).astype(np.float32)
+
+        return torch.from_numpy(arc(s_wp)), torch.from_numpy(arc(s_path))
+
+    def __getitem__(self, i: int) -> dict:
+        curv, v = float(self.curv[i]), float(self.speed[i])
+        wp, path = self._action(curv, v)
+        tp = torch.tensor([[20.0, 0.5 * curv * 400.0], [40.0, 0.5 * curv * 1600.0]])
+        mask = torch.zeros(self.h // 16, self.w // 16)
+        mask[4:, int((curv + 0.05) / 0.1 * (self.w // 16 - 1))] = 1.0
+        return {"image": self._image(curv), "image_past": self._image(curv * 0.9),
+                "speed": torch.tensor(v, dtype=torch.float32), "speed_past": torch.tensor(v, dtype=torch.float32),
+                "target_points": tp, "target_points_past": tp.clone(),
+                "command": torch.tensor(4), "command_past": torch.tensor(4),
+                "waypoints": wp, "path": path, "waypoints_past": wp.clone(), "path_past": path.clone(),
+                "mask": mask, "buckets": torch.from_numpy(self.bucket_flags[i].copy()),
+                "route": f"synthetic_{i % 4}", "tick": 20 * i, "tick_past": 20 * i - 10, "index": i}
+
+
+__all__ = ["train", "pretrain_encoder", "TrainError", "CheckpointError", "SyntheticDemos", "lr_factor"]

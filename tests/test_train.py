@@ -1,0 +1,104 @@
+"""Training: loss falls, same seed gives the same curve, outputs beside the checkpoint, clear errors."""
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+import torch
+
+from eta_bench.agents import eta
+from eta_bench.train import SyntheticDemos, TrainError, lr_factor, pretrain_encoder, train
+
+
+def _cfg(name, **kw):
+    return eta.tiny(eta.load_config(name), **{"epochs": 2, "samples_per_epoch": 32, **kw})
+
+
+def _losses(csv_path):
+    with open(csv_path) as f:
+        return [float(r["loss"]) for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def pretrained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("agents")
+    path = pretrain_encoder(SyntheticDemos(32), out_dir=out, progress=False, config=_cfg("encoder"))
+    return out, path
+
+
+def test_pretrained_encoder_and_its_outputs(pretrained):
+    out, path = pretrained
+    assert path == out / "encoder_pretrained.pt"
+    for suffix in (".loss.csv", ".loss.png", ".config.json"):
+        assert (out / f"encoder_pretrained{suffix}").is_file()
+
+
+def test_async_trains_from_the_pretrained_encoder_and_its_loss_falls(pretrained):
+    out, _ = pretrained
+    cfg = _cfg("async", epochs=4, lr=1e-3, lr_encoder=1e-3)
+    ckpt = train("async", SyntheticDemos(32), out_dir=out, progress=False, config=cfg)
+    assert ckpt == out / "async.pt"
+    loss = _losses(out / "async.loss.csv")
+    assert len(loss) == 16
+    assert sum(loss[-4:]) < 0.7 * sum(loss[:4])
+    saved = json.loads((out / "async.config.json").read_text())
+    assert saved["config"]["model"]["features"] == "async" and saved["run"]["steps"] == 16
+    sd = torch.load(ckpt, weights_only=True)["state_dict"]
+    assert all(v.dtype == torch.float16 for v in sd.values() if v.is_floating_point())
+    agent = eta.make_agent("async", cfg, checkpoint=ckpt)  # loads back
+    for obs in eta.synthetic_observations(3):
+        agent.act(obs)
+    agent.close()
+
+
+def test_same_seed_same_loss_curve(tmp_path):
+    curves = []
+    for run in range(2):
+        train("mlp", SyntheticDemos(32), out_dir=tmp_path / str(run), progress=False, seed=3, config=_cfg("mlp"))
+        curves.append(_losses(tmp_path / str(run) / "mlp.loss.csv"))
+    assert curves[0] == curves[1]
+    train("mlp", SyntheticDemos(32), out_dir=tmp_path / "other", progress=False, seed=4, config=_cfg("mlp"))
+    assert _losses(tmp_path / "other" / "mlp.loss.csv") != curves[0]
+
+
+def test_base_from_scratch_is_reproducible(tmp_path):
+    curves = []
+    for run in range(2):
+        train("base", SyntheticDemos(16), out_dir=tmp_path / str(run), progress=False, seed=0,
+              config=_cfg("base", epochs=1, samples_per_epoch=16), encoder_init=None)
+        curves.append(_losses(tmp_path / str(run) / "base.loss.csv"))
+    assert curves[0] == curves[1]
+
+
+def test_missing_pretrained_encoder_is_a_clear_error(tmp_path):
+    with pytest.raises(TrainError, match="encoder_pretrained.pt not found"):
+        train("base", SyntheticDemos(16), out_dir=tmp_path, progress=False, config=_cfg("base"))
+
+
+def test_pretrained_encoder_must_match_the_config(pretrained, tmp_path):
+    out, path = pretrained
+    cfg = eta.load_config("base")  # full-size encoder vs the tiny pre-trained one
+    cfg = eta.tiny(cfg)
+    import dataclasses
+    wide = dataclasses.replace(cfg, model=dataclasses.replace(
+        cfg.model, encoder=dataclasses.replace(cfg.model.encoder, dim=48)))
+    with pytest.raises(eta.CheckpointError, match="encoder.dim"):
+        train("base", SyntheticDemos(16), out_dir=tmp_path, progress=False, config=wide, encoder_init=path)
+
+
+def test_variant_without_own_checkpoint_is_not_trained(tmp_path):
+    with pytest.raises(TrainError, match="checkpoint of 'async'"):
+        train("gt-forecast-test", SyntheticDemos(16), out_dir=tmp_path, progress=False)
+
+
+def test_time_cap_stops_and_still_saves(tmp_path):
+    ckpt = train("mlp", SyntheticDemos(32), out_dir=tmp_path, progress=False, max_minutes=1e-6,
+                 config=_cfg("mlp"))
+    assert ckpt.is_file() and len(_losses(tmp_path / "mlp.loss.csv")) == 1
+
+
+def test_lr_schedule_warms_up_then_decays_and_restarts():
+    f = [lr_factor(s, 10, 110, 0.05) for s in range(220)]
+    assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
+    assert f[10] == pytest.approx(1.0) and f[109] < 0.1 and f[110] == pytest.approx(1.0)
