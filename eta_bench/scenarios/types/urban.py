@@ -248,15 +248,18 @@ def _cut_in(p: dict, rng, parking: bool) -> World:
     d = 5.0 + float(p["distance"])
     for k in (-3, -2, -1, 1, 2, 3):
         w.add_prop_on_lane("parked", side, d + 7.0 * k, 0.0)
+    # The trigger distance is given for 11 m/s and grows with the square of the speed limit
+    # (the stopping distance): at 12.8 m/s a cut-in 19 m ahead is a crash no one could avoid.
+    trig = max(float(p["trigger"]) * (float(p["speed_limit"]) / 11.0) ** 2, 16.0)
     w.add_walker(_cut_in_path(w, side, ego_lane, d, 14.0), 0.6 * p["speed_limit"], "vehicle",
-                 trigger=d - 5.0 - float(p["trigger"]), accel=3.0)
+                 trigger=d - 5.0 - trig, accel=3.0)
     w.scenario_zone = (d - 40.0, d + 20.0)
     return w
 
 
 CUT_RANGES = dict(distance=DIST, length=LENGTH, speed_limit=SPEED_URBAN,
                   trigger=Range(18.0, 26.0, default=22.0, unit="m",
-                                doc="ego distance to the car when it pulls out"))
+                                doc="ego distance to the car when it pulls out (at 11 m/s; scaled by (limit / 11)^2)"))
 
 
 @scenario("ParkingCutIn", **CUT_RANGES)
@@ -321,7 +324,10 @@ def yield_ev(p, rng):
     v0 = 0.8 * p["speed_limit"]
     w.set_route([Leg(FWD0, 65.0, L + 55.0)])
     w.spawn_ego(speed=v0)
-    fill_lane(w, FWD1, 0.0, L, 0.7 * p["speed_limit"], p["traffic_gap"], rng)
+    # Right-lane traffic, with room beside the ego's start: moving over is possible at once
+    # (the EV gives only seconds), but it takes a look at the lane.
+    fill_lane(w, FWD1, 0.0, 40.0, 0.7 * p["speed_limit"], p["traffic_gap"], rng)
+    fill_lane(w, FWD1, 85.0, L, 0.7 * p["speed_limit"], p["traffic_gap"], rng)
     ev = w.add_car(FWD0, 65.0 - float(p["ev_gap"]), 1.6 * p["speed_limit"],
                    target_speed=1.8 * p["speed_limit"], cls=ac.EmergencyVehicle)
     ev.enable_lane_change = False
