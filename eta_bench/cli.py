@@ -23,6 +23,13 @@ def _user_errors():
 
     errs = [AgentError, ResultsError, RunError, ScenarioError, UsageError]
     try:
+        from eta_bench.data.collect import CollectError
+        from eta_bench.data.shards import ShardError
+
+        errs += [CollectError, ShardError]
+    except ImportError:
+        pass
+    try:
         from eta_bench.regress import BaselineError
 
         errs.append(BaselineError)
@@ -127,6 +134,31 @@ def cmd_check(a) -> int:
     return 0 if ok else 1
 
 
+# --- demonstrations ---------------------------------------------------------------------------------
+
+def cmd_collect(a) -> int:
+    from eta_bench.data.collect import collect
+
+    routes = [x for x in (a.routes or "").split(",") if x] or None
+    s = collect(a.suite, a.out, workers=a.workers, resume=a.resume, agent=a.agent, routes=routes,
+                progress=not a.quiet)
+    print(f"{s['frames']} frames from {s['routes']} routes in {s['wall_s']:.0f} s "
+          f"({s['frames_per_s_per_worker']:.1f} frames/s per worker, {s['workers']} workers); "
+          f"{s['total_frames']} frames in {s['out']}"
+          + (f"; {len(s['failed'])} routes gave no frames" if s["failed"] else ""))
+    return 0
+
+
+def cmd_show_sample(a) -> int:
+    from eta_bench.data.show import show_sample
+
+    try:
+        print(show_sample(a.data, a.index, a.out))
+    except IndexError as exc:
+        raise UsageError(f"{a.data}: {exc}") from None
+    return 0
+
+
 # --- bench ------------------------------------------------------------------------------------------
 
 def cmd_bench(a) -> int:
@@ -188,6 +220,22 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--write-baseline", action="store_true", help="write the baseline from --results")
     c.add_argument("--comfort", choices=("b2d", "physical"), default="b2d")
     c.set_defaults(fn=cmd_check)
+
+    co = sub.add_parser("collect", help="drive the expert over a suite and store demonstrations")
+    co.add_argument("--suite", default="train")
+    co.add_argument("--out", required=True, help="dataset folder")
+    co.add_argument("--workers", type=int, default=1)
+    co.add_argument("--resume", action="store_true")
+    co.add_argument("--agent", default="expert")
+    co.add_argument("--routes", help="comma-separated route ids (default: all)")
+    co.add_argument("--quiet", action="store_true")
+    co.set_defaults(fn=cmd_collect)
+
+    ss = sub.add_parser("show-sample", help="picture of a sample: frame, path, waypoints and mask")
+    ss.add_argument("data", help="dataset folder")
+    ss.add_argument("index", type=int)
+    ss.add_argument("--out", required=True, help="PNG file")
+    ss.set_defaults(fn=cmd_show_sample)
 
     b = sub.add_parser("bench", help="speed benchmarks that print figures")
     b.add_argument("what", choices=("sim",))
