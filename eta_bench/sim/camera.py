@@ -21,7 +21,12 @@ readable from 30 m and beyond. The 4 deg pitch keeps more rows on the road than 
 leaving overhead heads in view.
 
 Rendering is a painter's algorithm: sky/grass split at the horizon, ground polygons by layer (list
-order within a layer), then boxes, light heads and signs far-to-near by centre distance. Ground
+order within a layer), then boxes, light heads and signs far-to-near by centre distance. For speed
+the static ground is packed once per ground list (all vertices in one array, transformed by one
+product per frame), culled by bounding circles against the view frustum, clipped in one
+vectorised pass where it straddles the near plane, and filled in batches of non-overlapping
+polygons of one colour (one cv2.fillPoly call each) chosen so that the picture equals one fill per
+polygon in order; all boxes, housings and posts share one feature matrix and one product. Ground
 polygons and box faces are clipped against the near plane z_cam = NEAR_PLANE before projection,
 so geometry passing under or behind the camera is drawn correctly. Box faces are shaded by a fixed
 sun direction. A light head is a dark housing centred on its lamp, with no pole (heads may hang
@@ -64,6 +69,8 @@ COLOR_POST = (110, 110, 110)
 # (a fixed world direction, so the look does not depend on the ego), undersides are dark.
 _SUN_XY = np.array([-0.6, -0.8])  # unit vector in the world x-y plane
 _SIDE_BASE, _SIDE_GAIN, _TOP, _BOTTOM = 0.7, 0.2, 1.0, 0.45
+# (cos yaw, sin yaw) @ _SUN_SIDES = the sun along the front, rear, right, left face normals.
+_SUN_SIDES = np.array([[_SUN_XY[0], -_SUN_XY[0], _SUN_XY[1], -_SUN_XY[1]], [_SUN_XY[1], -_SUN_XY[1], -_SUN_XY[0], _SUN_XY[0]]])
 
 
 @dataclass(frozen=True)
@@ -160,23 +167,6 @@ def camera_to_pixels(cfg: CameraConfig, pc: np.ndarray) -> np.ndarray:
     return uv
 
 
-def _front_pixels(cfg: CameraConfig, pc: np.ndarray) -> np.ndarray:
-    """camera_to_pixels for points all known to have depth > 0 (no masking, no warnings)."""
-    inv = cfg.focal_px / pc[:, 2]
-    uv = np.empty((len(pc), 2))
-    uv[:, 0] = cfg.width / 2.0 + pc[:, 0] * inv
-    uv[:, 1] = cfg.height / 2.0 + pc[:, 1] * inv
-    return uv
-
-
-def _front_fixed(cfg: CameraConfig, pc: np.ndarray) -> np.ndarray:
-    """Fixed-point pixel coordinates of camera-frame points; those closer than the near plane get
-    a dummy in-front position, so callers must only use them where every vertex is in front."""
-    safe = pc.copy()
-    safe[pc[:, 2] < NEAR_PLANE] = (0.0, 0.0, 1.0)
-    return _fixed(_front_pixels(cfg, safe))
-
-
 def project(
     cfg: CameraConfig, ego_x: float, ego_y: float, ego_yaw: float, points: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -184,8 +174,10 @@ def project(
 
     Returns (uv, depth): uv (N, 2) continuous pixel coordinates (u right, v down, pixel centres
     at integer + 0.5), depth (N,) [m] the distance along the optical axis. Where depth <= 0 the
-    point is behind the camera and uv is NaN. This is the one camera model: the renderer and the
-    action-mask targets use the same functions.
+    point is behind the camera and uv is NaN. This is the one camera model: the action-mask
+    targets use this function, and the renderer the same pose (camera_pose) and intrinsics, with
+    the transform and the fixed-point pixel conversion fused per frame (tests check that it agrees
+    with this function).
     """
     pc = to_camera_frame(camera_pose(cfg, ego_x, ego_y, ego_yaw), points)
     return camera_to_pixels(cfg, pc), pc[:, 2].copy()
@@ -222,6 +214,24 @@ def points_to_patch_mask(
     ok = (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
     mask[r[ok].astype(np.intp), c[ok].astype(np.intp)] = 1
     return mask
+
+
+def _clip_near_small(pc: list, near: float = NEAR_PLANE) -> np.ndarray | None:
+    """clip_near of a small polygon given as a list of [x, y, z] lists, in plain Python (the
+    same arithmetic, so the same result, without the fixed cost of a dozen array operations);
+    returns a list of vertices or None."""
+    out = []
+    n = len(pc)
+    for i in range(n):
+        p, q = pc[i], pc[i + 1 if i + 1 < n else 0]
+        zi, zn = p[2], q[2]
+        inside = zi >= near
+        if inside:
+            out.append(p)
+        if inside != (zn >= near):
+            t = (near - zi) / (zn - zi)
+            out.append([p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1]), p[2] + t * (q[2] - p[2])])
+    return out if len(out) >= 3 else None
 
 
 def clip_near(pc: np.ndarray, near: float = NEAR_PLANE) -> np.ndarray | None:
@@ -266,6 +276,72 @@ _CORNER_DY = np.array([0.5, -0.5, -0.5, 0.5] * 2)
 _CORNER_DZ = np.array([0.0] * 4 + [1.0] * 4)
 # Faces as corner quads: front, rear, right, left, top, bottom.
 _FACES = np.array([[0, 1, 5, 4], [2, 3, 7, 6], [3, 0, 4, 7], [1, 2, 6, 5], [4, 5, 6, 7], [0, 3, 2, 1]])
+_FACES_L = _FACES.tolist()
+# Corners as combinations of (bottom centre, length * heading, width * right, height * up).
+_CORNER_COEF = np.stack([np.ones(8), _CORNER_DX, _CORNER_DY, _CORNER_DZ], axis=1)
+# (rx c, rx s, ry c, ry s) @ _EYE_LOCAL = the eye in a box frame (along, right) for a box at
+# r = (rx, ry) from the eye with heading (c, s).
+_EYE_LOCAL = np.array([[-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [-1.0, 0.0]])
+# Face f looks at the eye when _VIS_SIGN[f] * eye[_VIS_AXIS[f]] > extent[_VIS_AXIS[f]] * _VIS_EXT[f],
+# with the eye in the box frame (along, right, above the bottom) and extent (L/2, W/2, H).
+_VIS_AXIS = np.array([0, 0, 1, 1, 2, 2])
+_VIS_SIGN = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+_VIS_EXT = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 0.0])
+
+
+def _object_tables() -> tuple:
+    """Linear maps from the per-row features of Camera._draw_objects,
+        0 1  2  3   4  5  6  7    8  9    10  11  12  13   14  15  16  17
+        1 x  y  z0  L  W  H  yaw  c  s    xc  xs  yc  ys   Lc  Ls  Wc  Ws
+    (c, s = cos, sin yaw), to the world corners plus the lamp point (18, 9, 3), and to per-row
+    terms (16): 6 face-visibility margins (> 0: the face looks at the eye), the centre from the eye
+    (3), 6 face shading factors, and light forward . (lamp - eye), split into a constant part
+    (18, 16) and the parts times the eye's x, y, z (3, 18, 16)."""
+    w = np.zeros((18, 9, 3))
+    for k in range(8):
+        dx, dy, dz = _CORNER_DX[k], _CORNER_DY[k], _CORNER_DZ[k]
+        w[1, k, 0] = w[2, k, 1] = w[3, k, 2] = 1.0
+        w[14, k, 0], w[17, k, 0] = dx, -dy  # x + dx L c - dy W s
+        w[15, k, 1], w[16, k, 1] = dx, dy  # y + dx L s + dy W c
+        w[6, k, 2] = dz  # z0 + dz H
+    off = HOUSING_DEPTH / 2 + 0.01  # lamp: in front of the housing centre
+    w[1, 8, 0] = w[2, 8, 1] = w[3, 8, 2] = 1.0
+    w[8, 8, 0] = w[9, 8, 1] = off
+    w[6, 8, 2] = 0.5
+    t0, te = np.zeros((18, 16)), np.zeros((3, 18, 16))
+    # Eye in the box frame: along lx = ex c + ey s - (xc + ys), right ly = -ex s + ey c + (xs - yc),
+    # up hz = ez - z0. Margins: lx - L/2, -lx - L/2, ly - W/2, -ly - W/2, hz - H, -hz.
+    for col, sign in ((0, 1.0), (1, -1.0)):
+        te[0, 8, col], te[1, 9, col] = sign, sign
+        t0[10, col] = t0[13, col] = -sign
+        t0[4, col] = -0.5
+    for col, sign in ((2, 1.0), (3, -1.0)):
+        te[0, 9, col], te[1, 8, col] = -sign, sign
+        t0[11, col], t0[12, col] = sign, -sign
+        t0[5, col] = -0.5
+    te[2, 0, 4], t0[3, 4], t0[6, 4] = 1.0, -1.0, -1.0
+    te[2, 0, 5], t0[3, 5] = -1.0, 1.0
+    # Centre from the eye: (x - ex, y - ey, z0 + H/2 - ez).
+    for i in range(3):
+        t0[1 + i, 6 + i] = 1.0
+        te[i, 0, 6 + i] = -1.0
+    t0[6, 8] = 0.5
+    # Shading: sides 0.7 + 0.2 (normal . sun) for front (c, s), rear, right (-s, c), left; top, bottom.
+    sx, sy = _SUN_XY
+    for col, (ac, as_) in enumerate(((sx, sy), (-sx, -sy), (sy, -sx), (-sy, sx))):
+        t0[0, 9 + col] = _SIDE_BASE
+        t0[8, 9 + col], t0[9, 9 + col] = _SIDE_GAIN * ac, _SIDE_GAIN * as_
+    t0[0, 13], t0[0, 14] = _TOP, _BOTTOM
+    # Light forward . (lamp - eye) = xc + ys - ex c - ey s + off.
+    t0[10, 15] = t0[13, 15] = 1.0
+    t0[0, 15] = off
+    te[0, 8, 15] = te[1, 9, 15] = -1.0
+    return w.reshape(18 * 9, 3), t0, te.reshape(3, 18 * 16)
+
+
+_OBJ_WORLD, _OBJ_TERMS0, _OBJ_TERMS_EYE = _object_tables()
+_PHASE = np.array([0.0, math.pi / 2])  # cos(yaw - _PHASE) = (cos yaw, sin yaw)
+_PROD_COLS = np.array([1, 2, 4, 5])  # x, y, L, W: the features multiplied by cos and sin yaw
 
 
 class _Boxes(NamedTuple):
@@ -299,33 +375,6 @@ def _box_corners(b: _Boxes) -> np.ndarray:
     return out
 
 
-def _face_visibility(b: _Boxes, eye: np.ndarray) -> np.ndarray:
-    """(B, 6) bool: which faces point towards the eye (back-face culling in the box frame)."""
-    c, s = np.cos(b.yaw), np.sin(b.yaw)
-    ex, ey = eye[0] - b.x, eye[1] - b.y
-    lx = ex * c + ey * s  # eye along the box heading
-    ly = -ex * s + ey * c  # eye to the box's right
-    hz = eye[2] - b.z0
-    return np.stack(
-        [lx > b.length / 2, lx < -b.length / 2, ly > b.width / 2, ly < -b.width / 2, hz > b.height, hz < 0.0],
-        axis=1,
-    )
-
-
-def _face_colors(b: _Boxes) -> np.ndarray:
-    """(B, 6, 3) shaded face colours as uint8-valued floats."""
-    c, s = np.cos(b.yaw), np.sin(b.yaw)
-    # Outward normals of front, rear, right, left in the world x-y plane, dotted with the sun.
-    fdot = c * _SUN_XY[0] + s * _SUN_XY[1]
-    rdot = -s * _SUN_XY[0] + c * _SUN_XY[1]
-    side = np.stack([fdot, -fdot, rdot, -rdot], axis=1)
-    fac = np.empty((len(b.x), 6))
-    fac[:, :4] = _SIDE_BASE + _SIDE_GAIN * side
-    fac[:, 4] = _TOP
-    fac[:, 5] = _BOTTOM
-    return np.clip(np.rint(b.color[:, None, :] * fac[:, :, None]), 0, 255)
-
-
 def _octagon(center: np.ndarray, yaw: float, apothem: float) -> np.ndarray:
     """World vertices (8, 3) of an upright octagon facing `yaw`, flats horizontal and vertical."""
     r = apothem / math.cos(math.pi / 8)
@@ -335,7 +384,49 @@ def _octagon(center: np.ndarray, yaw: float, apothem: float) -> np.ndarray:
     return center + r * (np.cos(ang)[:, None] * right + np.sin(ang)[:, None] * up)
 
 
+def _packed_index(starts: np.ndarray, lens: np.ndarray) -> tuple:
+    """Gather indices for clip_near_packed: (src, nxt, offs), where src[j] is the j-th vertex in
+    the packed polygons, nxt[j] the position of its successor in that gathered order, offs[k]
+    the position of polygon k's first vertex."""
+    offs = np.cumsum(lens) - lens
+    n = int(offs[-1] + lens[-1])
+    idx = np.arange(n)
+    src = idx + np.repeat(starts - offs, lens)
+    nxt = idx + 1
+    nxt[offs + lens - 1] = offs  # the last vertex's successor is the first
+    return src, nxt, offs
+
+
+def clip_near_packed(
+    pc: np.ndarray, starts: np.ndarray, lens: np.ndarray, near: float = NEAR_PLANE, index: tuple | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """`clip_near` of many polygons at once: polygon k is pc[starts[k] : starts[k] + lens[k]]
+    (each with >= 1 vertex). Returns (out, counts): the clipped polygons packed in the same order,
+    polygon k having counts[k] vertices (0 when nothing is in front, otherwise the very vertices
+    that clip_near returns; counts of 1 or 2 mean clip_near's None). `index` may pass a cached
+    _packed_index(starts, lens)."""
+    src, nidx, offs = index if index is not None else _packed_index(starts, lens)
+    p = pc[src]
+    nxt = p[nidx]
+    z, zn = p[:, 2], nxt[:, 2]
+    inside = z >= near
+    cross = inside != (zn >= near)
+    t = (near - z) / np.where(cross, zn - z, 1.0)
+    n = len(p)
+    cand = np.empty((n, 2, 3))
+    cand[:, 0] = p
+    cand[:, 1] = p + t[:, None] * (nxt - p)
+    keep = np.empty((n, 2), dtype=bool)
+    keep[:, 0] = inside
+    keep[:, 1] = cross
+    counts = np.add.reduceat(keep.sum(axis=1), offs)
+    return cand.reshape(-1, 3)[keep.reshape(-1)], counts
+
+
 class _GroundCache(NamedTuple):
+    """Static ground packed once per ground list. Only polygons with >= 3 vertices are kept;
+    all per-polygon arrays are indexed by their position among those."""
+
     polys: tuple  # the GroundPolygon objects, in the order given (identity is the cache key)
     order: list  # polygon indices in draw order (stable sort by layer)
     verts: np.ndarray  # (M, 2) all vertices
@@ -343,33 +434,114 @@ class _GroundCache(NamedTuple):
     ends: np.ndarray  # (P,)
     bbox: np.ndarray  # (P, 4) xmin, ymin, xmax, ymax [m]
     colors: list  # per polygon colour tuples
+    layers: np.ndarray  # (P,) layer of each polygon
+    centre: np.ndarray  # (P, 2) centre of a bounding circle (the bbox centre) [m]
+    radius: np.ndarray  # (P,) radius of that circle [m]
+    batches: list  # [(colour, [polygon indices])] in draw order; see _draw_batches
+    starts_l: list  # starts and ends as Python ints (fast slicing)
+    ends_l: list
+    lens: np.ndarray  # (P,) vertex counts
+    points: np.ndarray  # (M + P, 2) the vertices, then the circle centres: one transform per frame
+    bb_min: np.ndarray  # (P, 2) bbox corners
+    bb_max: np.ndarray
+    reach: np.ndarray  # (P, 5) culling thresholds against Camera._planes: radius, minus the near plane
+
+
+def _draw_batches(order: list, bbox: np.ndarray, colors: list, layers: np.ndarray) -> list:
+    """Group polygons for batched filling, giving the same picture as one fill per polygon in
+    `order`. cv2.fillPoly fills a list of polygons by the even-odd rule, so a batch holds polygons
+    of one colour and one layer whose bounding boxes are pairwise disjoint. A polygon joins the
+    earliest batch of its colour that comes after every batch holding an earlier polygon whose
+    box touches its own, and after every batch of another colour (polygons apart on the ground
+    may still share pixels near the horizon, so colours are never reordered)."""
+    eps = 1e-6
+    b = bbox
+    touch = (
+        (b[:, None, 0] <= b[None, :, 2] + eps)
+        & (b[None, :, 0] <= b[:, None, 2] + eps)
+        & (b[:, None, 1] <= b[None, :, 3] + eps)
+        & (b[None, :, 1] <= b[:, None, 3] + eps)
+    )
+    batch_of = np.full(len(b), -1)
+    batches: list[tuple] = []
+    layer, first = None, 0
+    for i in order:
+        if layers[i] != layer:
+            layer, first = layers[i], len(batches)
+        lo = max(first - 1, int(batch_of[touch[i]].max(initial=-1)))
+        for k in range(len(batches) - 1, lo, -1):
+            if batches[k][0] != colors[i]:
+                lo = k
+                break
+        for k in range(lo + 1, len(batches)):
+            if not (touch[i, batches[k][1]]).any():
+                batches[k][1].append(i)
+                batch_of[i] = k
+                break
+        else:
+            batch_of[i] = len(batches)
+            batches.append((colors[i], [i]))
+    return batches
 
 
 def _build_ground_cache(ground: list[sc.GroundPolygon]) -> _GroundCache:
-    arrays = [np.asarray(g.points, dtype=np.float64).reshape(-1, 2) for g in ground]
+    arrays, keep = [], []
+    for g in ground:
+        a = np.asarray(g.points, dtype=np.float64).reshape(-1, 2)
+        if len(a) >= 3:
+            arrays.append(a)
+            keep.append(g)
     lens = np.array([len(a) for a in arrays], dtype=np.intp)
     ends = np.cumsum(lens)
     starts = ends - lens
     verts = np.concatenate(arrays) if arrays else np.zeros((0, 2))
-    bbox = np.array(
-        [[a[:, 0].min(), a[:, 1].min(), a[:, 0].max(), a[:, 1].max()] if len(a) else [np.inf] * 4 for a in arrays]
-    ).reshape(-1, 4)
-    order = np.argsort(np.array([g.layer for g in ground], dtype=np.int64), kind="stable").tolist()
-    colors = [tuple(int(v) for v in g.color) for g in ground]
-    return _GroundCache(tuple(ground), order, verts, starts, ends, bbox, colors)
+    bbox = np.array([[a[:, 0].min(), a[:, 1].min(), a[:, 0].max(), a[:, 1].max()] for a in arrays]).reshape(-1, 4)
+    centre = (bbox[:, :2] + bbox[:, 2:]) / 2.0
+    radius = np.array([np.sqrt(((a - c) ** 2).sum(axis=1).max()) for a, c in zip(arrays, centre)]).reshape(-1)
+    layers = np.array([g.layer for g in keep], dtype=np.int64)
+    order = np.argsort(layers, kind="stable").tolist()
+    colors = [tuple(int(v) for v in g.color) for g in keep]
+    batches = _draw_batches(order, bbox, colors, layers)
+    reach = np.repeat(radius[:, None], 5, axis=1)
+    reach[:, 4] -= NEAR_PLANE  # near plane: -z <= radius - NEAR_PLANE
+    return _GroundCache(
+        tuple(ground), order, verts, starts, ends, bbox, colors, layers, centre, radius, batches,
+        starts.tolist(), ends.tolist(), lens, np.concatenate((verts, centre)), bbox[:, :2].copy(),
+        bbox[:, 2:].copy(), reach,
+    )
 
 
 class Camera:
     """Renders a `Scene` as the front camera of an ego vehicle sees it (RGB uint8, H x W x 3)."""
 
     def __init__(self, cfg: CameraConfig | None = None):
-        self.cfg = cfg or CameraConfig()
+        self.cfg = cfg = cfg or CameraConfig()
         self._ground: _GroundCache | None = None
+        self._clip_index: dict = {}  # straddling-polygon mask -> gather indices (per ground cache)
         # Sky above the horizon, grass below: rows whose centre lies above the horizon are sky.
-        self._background = np.empty((self.cfg.height, self.cfg.width, 3), dtype=np.uint8)
-        hv = int(np.clip(math.ceil(self.cfg.horizon_v - 0.5), 0, self.cfg.height))
+        self._background = np.empty((cfg.height, cfg.width, 3), dtype=np.uint8)
+        hv = int(np.clip(math.ceil(cfg.horizon_v - 0.5), 0, cfg.height))
         self._background[:hv] = sc.COLOR_SKY
         self._background[hv:] = sc.COLOR_GRASS
+        self._f = f = cfg.focal_px
+        # _pixels computes the fixed point (u - 0.5) * 2^SHIFT as x * _f16 / z + _c16.
+        self._f16 = f * _SCALE
+        self._c16 = np.array([cfg.width / 2.0 - 0.5, cfg.height / 2.0 - 0.5]) * _SCALE
+        # Planes bounding the view in the camera frame, unit normals pointing out: a point p is
+        # outside when n . p > 0 (right, left, bottom, top sides; last, z > 0: n . p + NEAR_PLANE
+        # > 0 is behind the near plane).
+        ha = math.atan(cfg.width / 2.0 / f)
+        va = math.atan(cfg.height / 2.0 / f)
+        self._planes = np.array(
+            [
+                [math.cos(ha), 0.0, -math.sin(ha)],
+                [-math.cos(ha), 0.0, -math.sin(ha)],
+                [0.0, math.cos(va), -math.sin(va)],
+                [0.0, -math.cos(va), -math.sin(va)],
+                [0.0, 0.0, -1.0],
+            ]
+        )
+        self._max_range2 = cfg.max_range**2
 
     def _ground_cache(self, ground: list[sc.GroundPolygon]) -> _GroundCache:
         # The ground is built once per route; re-pack only when the polygon objects change.
@@ -377,6 +549,7 @@ class Camera:
         gc = self._ground
         if gc is None or len(gc.polys) != len(ground) or not all(map(operator.is_, gc.polys, ground)):
             gc = self._ground = _build_ground_cache(ground)
+            self._clip_index = {}
         return gc
 
     def render(
@@ -387,129 +560,187 @@ class Camera:
         ego_box_id: index (>= 0) in scene.boxes of the ego's own box, which is not drawn. Any box that
         contains the camera is skipped as well (the camera would be inside it).
         """
-        cfg = self.cfg
-        pose = camera_pose(cfg, ego_x, ego_y, ego_yaw)
+        pose = camera_pose(self.cfg, ego_x, ego_y, ego_yaw)
         img = self._background.copy()
         if scene.ground:
             self._draw_ground(img, pose, scene.ground)
-        self._draw_objects(img, pose, scene, ego_box_id)
+        if scene.boxes or scene.lights or scene.signs:
+            self._draw_objects(img, pose, scene, ego_box_id)
         return img
+
+    def _pixels(self, pc: np.ndarray) -> np.ndarray:
+        """_fixed(camera_to_pixels(cfg, pc)) for camera-frame points (N, 3), up to rounding; depths
+        below the near plane are taken as on it (callers only use points in front of it)."""
+        inv = np.maximum(pc[:, 2:3], NEAR_PLANE)
+        np.divide(self._f16, inv, out=inv)
+        q = pc[:, :2] * inv
+        q += self._c16
+        np.maximum(q, -_COORD_LIMIT * _SCALE, out=q)
+        np.minimum(q, _COORD_LIMIT * _SCALE, out=q)
+        np.rint(q, out=q)
+        return q.astype(np.int32)
+
+    def _pixels_small(self, pts: list) -> np.ndarray:
+        """_pixels of a few points given as [x, y, z] lists, in plain Python (Python's round,
+        like np.rint, rounds halves to even)."""
+        f16, (cu, cv), lim = self._f16, self._c16.tolist(), _COORD_LIMIT * _SCALE
+        out = []
+        for x, y, z in pts:
+            k = f16 / (z if z > NEAR_PLANE else NEAR_PLANE)
+            out.append((round(min(max(x * k + cu, -lim), lim)), round(min(max(y * k + cv, -lim), lim))))
+        return np.array(out, dtype=np.int32)
 
     # Ground ------------------------------------------------------------------------------------
 
     def _draw_ground(self, img: np.ndarray, pose: CameraPose, ground: list[sc.GroundPolygon]) -> None:
-        cfg = self.cfg
         gc = self._ground_cache(ground)
-        if len(gc.verts) == 0:
+        if not gc.order:
             return
-        pc = to_camera_frame(pose, gc.verts)
-        z = pc[:, 2]
-        starts = gc.starts
-        nonempty = gc.ends > starts
-        drawable = gc.ends - starts >= 3
-        zmax = np.full(len(starts), -np.inf)
-        zmin = np.full(len(starts), np.inf)
-        zmax[nonempty] = np.maximum.reduceat(z, starts[nonempty])
-        zmin[nonempty] = np.minimum.reduceat(z, starts[nonempty])
-        # Distance from the camera to each polygon's bounding box in x-y: a cheap range cull.
-        ex, ey = pose.position[0], pose.position[1]
-        dx = np.maximum(np.maximum(gc.bbox[:, 0] - ex, ex - gc.bbox[:, 2]), 0.0)
-        dy = np.maximum(np.maximum(gc.bbox[:, 1] - ey, ey - gc.bbox[:, 3]), 0.0)
-        draw = drawable & (dx * dx + dy * dy <= cfg.max_range**2) & (zmax >= NEAR_PLANE)
-        # Project every vertex at once; polygons with vertices behind the near plane are redone
-        # from their clipped outline below.
-        fixed = _front_fixed(cfg, pc)
-        draw_l, zmin_l = draw.tolist(), zmin.tolist()
-        for i in gc.order:
-            if not draw_l[i]:
-                continue
-            s, e = starts[i], gc.ends[i]
-            if zmin_l[i] >= NEAR_PLANE:
-                pts = fixed[s:e]
-            else:
-                clipped = clip_near(pc[s:e])
-                if clipped is None:
-                    continue
-                pts = _fixed(_front_pixels(cfg, clipped))
-            cv2.fillPoly(img, [pts], gc.colors[i], cv2.LINE_8, SHIFT)
+        pos, rot = pose
+        m = len(gc.verts)
+        # One transform for all vertices and the bounding-circle centres behind them.
+        pc = (gc.points - pos[:2]) @ rot[:, :2].T
+        pc -= pos[2] * rot[:, 2]  # = to_camera_frame(pose, points)
+        # Cull by bounding circle (a sphere in the camera frame): wholly behind the near plane or
+        # outside a side of the frustum; and, as a range cull, by distance to the bounding box.
+        side = pc[m:] @ self._planes.T  # (P, 5) signed distances to the side planes and z = 0
+        d = np.maximum(gc.bb_min - pos[:2], pos[:2] - gc.bb_max)
+        np.maximum(d, 0.0, out=d)
+        draw = (side <= gc.reach).all(axis=1) & ((d * d).sum(axis=1) <= self._max_range2)
+        z = pc[:m, 2]
+        straddle = draw & (np.minimum.reduceat(z, gc.starts) < NEAR_PLANE)
+        pieces: dict[int, np.ndarray] = {}
+        if straddle.any():
+            key = straddle.tobytes()
+            hit = self._clip_index.get(key)
+            if hit is None:
+                if len(self._clip_index) >= 64:
+                    self._clip_index.clear()
+                sidx = np.flatnonzero(straddle)
+                hit = self._clip_index[key] = (sidx, sidx.tolist(), _packed_index(gc.starts[sidx], gc.lens[sidx]))
+            sidx, sidx_l, index = hit
+            out, counts = clip_near_packed(pc, None, None, index=index)
+            # Project the clipped outlines together with every vertex (vertices behind the near
+            # plane only belong to polygons that are culled or clipped).
+            fixed = self._pixels(np.concatenate((pc[:m], out)))
+            o = m
+            for i, n in zip(sidx_l, counts.tolist()):
+                if n >= 3:
+                    pieces[i] = fixed[o : o + n]
+                o += n
+        else:
+            fixed = self._pixels(pc[:m])
+        draw_l, strad_l = draw.tolist(), straddle.tolist()
+        s_l, e_l = gc.starts_l, gc.ends_l
+        for color, members in gc.batches:
+            pts = []
+            for i in members:
+                if draw_l[i]:
+                    if not strad_l[i]:
+                        pts.append(fixed[s_l[i] : e_l[i]])
+                    elif i in pieces:
+                        pts.append(pieces[i])
+            if pts:
+                cv2.fillPoly(img, pts, color, cv2.LINE_8, SHIFT)
 
     # Boxes, light heads, signs -----------------------------------------------------------------
 
     def _draw_objects(self, img: np.ndarray, pose: CameraPose, scene: sc.Scene, ego_box_id: int | None) -> None:
-        cfg = self.cfg
-        eye = pose.position
+        eye, rot = pose
         # Every solid is a box row: scene boxes, then light housings, then sign posts.
-        rows: list[tuple] = []
-        units: list[tuple] = []  # per box row: (kind, index in its scene list)
-        for i, b in enumerate(scene.boxes):
-            if i == ego_box_id:
-                continue
-            units.append(("box", i))
-            rows.append((b.x, b.y, b.yaw, b.length, b.width, b.height, b.z0, b.color))
-        for i, lh in enumerate(scene.lights):
-            units.append(("light", i))
+        boxes, lights, signs = scene.boxes, scene.lights, scene.signs
+        rows = [(1.0, b.x, b.y, b.z0, b.length, b.width, b.height, b.yaw) for b in boxes]
+        cols = [b.color for b in boxes]
+        if ego_box_id is not None and 0 <= ego_box_id < len(boxes):
+            del rows[ego_box_id], cols[ego_box_id]
+        nb, nl = len(rows), len(lights)
+        for lh in lights:
             z0 = lh.z - HOUSING_HEIGHT / 2
-            rows.append((lh.x, lh.y, lh.yaw, HOUSING_DEPTH, HOUSING_WIDTH, HOUSING_HEIGHT, z0, COLOR_HOUSING))
-        for i, sg in enumerate(scene.signs):
-            units.append(("sign", i))
+            rows.append((1.0, lh.x, lh.y, z0, HOUSING_DEPTH, HOUSING_WIDTH, HOUSING_HEIGHT, lh.yaw))
+        for sg in signs:
             top = max(sg.z - SIGN_APOTHEM, 0.0)
-            rows.append((sg.x, sg.y, sg.yaw, SIGN_POST_WIDTH, SIGN_POST_WIDTH, top, 0.0, COLOR_POST))
+            rows.append((1.0, sg.x, sg.y, 0.0, SIGN_POST_WIDTH, SIGN_POST_WIDTH, top, sg.yaw))
         if not rows:
             return
-        b = _pack_boxes(rows)
-        centre = np.stack([b.x, b.y, b.z0 + b.height / 2], axis=1)
-        dist2 = ((centre - eye) ** 2).sum(axis=1)
-        corners_c = to_camera_frame(pose, _box_corners(b).reshape(-1, 3)).reshape(-1, 8, 3)
-        vis = _face_visibility(b, eye)
-        cz = corners_c[..., 2]
-        # Drop what is out of range, entirely behind the near plane, or encloses the camera.
-        keep = ((dist2 <= cfg.max_range**2) & (cz.max(axis=1) >= NEAR_PLANE) & vis.any(axis=1)).tolist()
-        if not any(keep):
+        nr = len(rows)
+        # Features of each row (see _OBJ_FEATURES): everything below is linear in them.
+        a = np.array(rows, dtype=np.float64)
+        cs = np.cos(a[:, 7:8] - _PHASE)  # cos yaw, sin yaw
+        phi = np.concatenate((a, cs, (a[:, _PROD_COLS, None] * cs[:, None, :]).reshape(nr, 8)), axis=1)
+        # One product gives the camera-frame corners and lamp point (B, 9, 3) and the per-row
+        # terms (B, 16).
+        m = np.empty((18, 43))
+        m[:, :27] = (_OBJ_WORLD @ rot.T).reshape(18, 27)
+        m0 = m[0, :27].reshape(9, 3)  # a view: the constant feature's row
+        m0 -= rot @ eye
+        m[:, 27:] = (eye @ _OBJ_TERMS_EYE).reshape(18, 16)
+        m[:, 27:] += _OBJ_TERMS0
+        out = phi @ m
+        pts_c = out[:, :27].reshape(nr, 9, 3)
+        terms = out[:, 27:]
+        vis = terms[:, :6] > 0.0  # faces towards the eye: front, rear, right, left, top, bottom
+        rel = terms[:, 6:9]  # row centre from the eye
+        dist2 = (rel * rel).sum(axis=1)
+        cz = pts_c[:, :8, 2]
+        # Drop what is out of range, entirely behind the near plane, or encloses the camera; plain
+        # boxes also when all corners are outside one side of the frustum.
+        keep = (dist2 <= self._max_range2) & (cz.max(axis=1) >= NEAR_PLANE) & vis.any(axis=1)
+        if nb:
+            keep[:nb] &= (pts_c[:nb, :8] @ self._planes[:4].T).min(axis=1).max(axis=1) <= 0.0
+        if not keep.any():
             return
-        frame = _BoxFrame(
-            corners_c,
-            _front_fixed(cfg, corners_c.reshape(-1, 3)).reshape(-1, 8, 2),
-            (cz.min(axis=1) >= NEAR_PLANE).tolist(),
-            [np.flatnonzero(v).tolist() for v in vis],
-            _face_colors(b).tolist(),
-        )
-        order = np.argsort(-dist2, kind="stable").tolist()  # far to near
-        for r in order:
-            if not keep[r]:
+        col = np.empty((nr, 3))
+        if nb:
+            col[:nb] = cols
+        col[nb : nb + nl] = COLOR_HOUSING
+        col[nb + nl :] = COLOR_POST
+        shaded = np.rint(col[:, None, :] * terms[:, 9:15, None])  # shaded face colours
+        np.maximum(shaded, 0.0, out=shaded)
+        np.minimum(shaded, 255.0, out=shaded)
+        fixed = self._pixels(pts_c.reshape(-1, 3)).reshape(nr, 9, 2)
+        quads = fixed[:, _FACES].copy()  # (B, 6, 4, 2)
+        frame = _BoxFrame(pts_c, quads, (cz.min(axis=1) >= NEAR_PLANE).tolist(), vis.tolist(), shaded.tolist())
+        keep_l = keep.tolist()
+        lamp_rows = None
+        for r in np.argsort(-dist2, kind="stable").tolist():  # far to near
+            if not keep_l[r]:
                 continue
-            kind, idx = units[r]
-            if kind == "sign":
-                self._draw_sign(img, pose, scene.signs[idx], r, frame)
-                continue
-            self._draw_box(img, r, frame)
-            if kind == "light":
-                self._draw_lamp(img, pose, scene.lights[idx])
+            if r < nb:
+                self._draw_box(img, r, frame)
+            elif r < nb + nl:
+                self._draw_box(img, r, frame)
+                if lamp_rows is None:
+                    lamp_rows = (terms[:, 15].tolist(), pts_c[:, 8, 2].tolist(), fixed[:, 8].tolist())
+                lamp = self._lamp(lights[r - nb], lamp_rows[0][r], lamp_rows[1][r], lamp_rows[2][r])
+                if lamp is not None:
+                    cv2.circle(img, lamp[0], lamp[1], lamp[2], -1, cv2.LINE_8, SHIFT)
+            else:
+                self._draw_sign(img, pose, signs[r - nb - nl], r, frame)
+
+    def _lamp(self, lh: sc.LightHead, dot: float, z: float, q: list) -> tuple | None:
+        """None, or the (centre, radius, colour) in fixed point of a light's lit lamp. dot: light
+        forward . (lamp - eye); z: the lamp's depth; q: its fixed-point pixel."""
+        # Lit lamp only when it faces the camera: dot(light forward, camera -> lamp) < 0.
+        if dot >= 0.0 or z < NEAR_PLANE:
+            return None
+        radius = max(LAMP_MIN_RADIUS_PX, self._f * LAMP_RADIUS / z)
+        return (q[0], q[1]), round(radius * _SCALE), sc.LIGHT_RGB.get(lh.state, (255, 255, 255))
 
     def _draw_box(self, img: np.ndarray, r: int, fr: "_BoxFrame") -> None:
-        colors = fr.colors[r]
+        colors, vis = fr.colors[r], fr.faces[r]
         if fr.all_front[r]:
-            pts = fr.fixed[r]
-            for f in fr.faces[r]:
-                cv2.fillConvexPoly(img, pts[_FACES[f]], colors[f], cv2.LINE_8, SHIFT)
+            q = fr.fixed[r]
+            for f in range(6):
+                if vis[f]:
+                    cv2.fillConvexPoly(img, q[f], colors[f], cv2.LINE_8, SHIFT)
             return
-        for f in fr.faces[r]:
-            clipped = clip_near(fr.corners_c[r, _FACES[f]])
+        corners = fr.corners_c[r].tolist()
+        for f in range(6):
+            if not vis[f]:
+                continue
+            clipped = _clip_near_small([corners[k] for k in _FACES_L[f]])
             if clipped is not None:
-                cv2.fillConvexPoly(img, _fixed(_front_pixels(self.cfg, clipped)), colors[f], cv2.LINE_8, SHIFT)
-
-    def _draw_lamp(self, img: np.ndarray, pose: CameraPose, lh: sc.LightHead) -> None:
-        fwd = np.array([math.cos(lh.yaw), math.sin(lh.yaw), 0.0])
-        lamp = np.array([lh.x, lh.y, lh.z]) + fwd * (HOUSING_DEPTH / 2 + 0.01)
-        # Lit lamp only when it faces the camera: dot(light forward, camera -> light) < 0.
-        if float(fwd @ (lamp - pose.position)) >= 0.0:
-            return
-        pc = to_camera_frame(pose, lamp[None])
-        if pc[0, 2] < NEAR_PLANE:
-            return
-        q = _fixed(_front_pixels(self.cfg, pc))[0]
-        radius = max(LAMP_MIN_RADIUS_PX, self.cfg.focal_px * LAMP_RADIUS / pc[0, 2])
-        color = sc.LIGHT_RGB.get(lh.state, (255, 255, 255))
-        cv2.circle(img, (int(q[0]), int(q[1])), int(round(radius * _SCALE)), color, -1, cv2.LINE_8, SHIFT)
+                cv2.fillConvexPoly(img, self._pixels_small(clipped), colors[f], cv2.LINE_8, SHIFT)
 
     def _draw_sign(self, img: np.ndarray, pose: CameraPose, sg: sc.Sign, r: int, fr: "_BoxFrame") -> None:
         fwd = np.array([math.cos(sg.yaw), math.sin(sg.yaw), 0.0])
@@ -527,16 +758,16 @@ class Camera:
     def _fill_3d(self, img: np.ndarray, pose: CameraPose, poly_world: np.ndarray, color) -> None:
         clipped = clip_near(to_camera_frame(pose, poly_world))
         if clipped is not None:
-            cv2.fillConvexPoly(img, _fixed(_front_pixels(self.cfg, clipped)), color, cv2.LINE_8, SHIFT)
+            cv2.fillConvexPoly(img, self._pixels(clipped), color, cv2.LINE_8, SHIFT)
 
 
 class _BoxFrame(NamedTuple):
     """Per-frame geometry of all box rows, shared by the drawing helpers."""
 
     corners_c: np.ndarray  # (B, 8, 3) camera-frame corners [m]
-    fixed: np.ndarray  # (B, 8, 2) fixed-point pixels, valid where all_front
+    fixed: np.ndarray  # (B, 6, 4, 2) fixed-point pixels of each face, valid where all_front
     all_front: list  # (B,) every corner beyond the near plane
-    faces: list  # (B,) indices of faces towards the camera
+    faces: list  # (B, 6) whether each face looks towards the camera
     colors: list  # (B, 6, 3) shaded colours
 
 

@@ -233,3 +233,40 @@ def test_bev_orientation_and_path():
     assert tuple(img[192, 128]) == sc.COLOR_ROAD
     draw_path(img, cfg, (0.0, 0.0, 0.0), np.array([[0.0, -3.0], [30.0, -3.0]]), (255, 0, 255))
     assert count_color(img[:, 128 - 12 : 128 - 11], (255, 0, 255)) >= 100
+
+
+# Renderer internals agree with the shared projection -------------------------------------------
+
+
+def test_renderer_pixels_match_project():
+    from eta_bench.sim.camera import _fixed, to_camera_frame
+
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(1.0, 80.0, 500), rng.uniform(-40.0, 40.0, 500), rng.uniform(0.0, 6.0, 500)])
+    pose = (3.0, -2.0, 0.3)
+    pts[:, :2] = pts[:, :2] @ np.array([[math.cos(0.3), math.sin(0.3)], [-math.sin(0.3), math.cos(0.3)]])
+    pts[:, :2] += pose[:2]
+    uv, depth = project(CFG, *pose, pts)
+    ok = depth > NEAR_PLANE
+    cam = Camera(CFG)
+    pc = to_camera_frame(camera_pose(CFG, *pose), pts[ok])
+    got = cam._pixels(pc)
+    want = _fixed(uv[ok])
+    assert np.abs(got - want).max() <= 1  # fixed point: 1/16 px, equal up to rounding ties
+    assert (got == want).mean() > 0.999
+    np.testing.assert_array_equal(cam._pixels_small(pc[:5].tolist()), got[:5])
+
+
+def test_overlapping_ground_polygons_of_one_colour_fill_their_union():
+    # cv2.fillPoly fills a list of polygons by the even-odd rule: batched polygons must not overlap.
+    a = road_strip(0.0, 60.0, half_width=3.0)
+    b = road_strip(20.0, 80.0, half_width=3.0)
+    quad = np.array([[0.0, -1.0], [1.0, -1.0], [1.0, 1.0], [0.0, 1.0]])
+    mark = sc.GroundPolygon(quad * [6.0, 0.5] + [6.0, 0.0], sc.COLOR_MARKING, sc.LAYER_MARKING)  # x 6..12 m
+    yellow = sc.GroundPolygon(quad * [2.0, 1.0] + [8.0, 0.0], sc.COLOR_MARKING_YELLOW, sc.LAYER_MARKING)  # 8..10 m
+    img = Camera().render(sc.Scene(ground=[a, b, mark, yellow]), 0.0, 0.0, 0.0)
+    uv, _ = project(CFG, 0.0, 0.0, 0.0, np.array([[22.0, 1.5], [9.0, 0.0], [7.0, 0.0]]))
+    (c0, r0), (c1, r1), (c2, r2) = uv.astype(int)
+    assert tuple(img[r0, c0]) == sc.COLOR_ROAD  # inside both strips: not cancelled out
+    assert tuple(img[r1, c1]) == sc.COLOR_MARKING_YELLOW  # list order kept within a layer
+    assert tuple(img[r2, c2]) == sc.COLOR_MARKING
