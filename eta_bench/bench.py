@@ -8,7 +8,7 @@ import numpy as np
 
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
 
-TYPICAL = "SignalizedJunctionLeftTurnEnterFlow"  # a signalised junction with two traffic flows
+TYPICAL = "SequentialLaneChange"  # an urban three-lane road with traffic in two lanes
 
 
 def _typical_env(route_type: str):
@@ -72,8 +72,10 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
         scene = env.world.scene()
         e = env.world.ego
         t0 = time.perf_counter()
+        ego_box = len(scene.boxes) - 1  # the ego's own box, which the camera sits in
         for _ in range(ticks):
-            env.camera.render(scene, float(e.position[0]), float(e.position[1]), float(e.heading))
+            env.camera.render(scene, float(e.position[0]), float(e.position[1]), float(e.heading),
+                              ego_box_id=ego_box)
         return 1000.0 * (time.perf_counter() - t0) / ticks
 
     def highway_render_ms() -> float:
