@@ -345,8 +345,9 @@ def turning_pedestrian(p, rng):
     w = _world(p, rng)
     _signals(w, green=25.0)
     _ego_route(w, p["turn"])
+    # Timed for a car that turns at the speed limit (at 0.7 of it a blind driver passed first).
     _crossing_walkers(w, p["turn"], "pedestrian", 1, p["walker_speed"], p["timing"],
-                      0.7 * p["speed_limit"])
+                      p["speed_limit"])
     return w
 
 
