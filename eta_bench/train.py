@@ -77,13 +77,19 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
                              f"`eta-bench train --agent encoder` (pretrain_encoder) first")
         model.init_encoders(load_encoder_state(enc_path, cfg.model.encoder))
     model.to(device).train()
+    large_fn = None
+    if cfg.kind == "eta" and model.large is not None and not tc.finetune_large:
+        model.large.requires_grad_(False).eval()  # frozen: its features are cached per frame
+        large_fn = FrozenFeatures(model, keep_patches=cfg.model.mask_on == "large",
+                                  max_bytes=int(tc.cache_gb * 1e9))
 
     # --- optimiser: AdamW, encoders at lr_encoder, heads at lr; warm-up + cosine (restarts) ---
     enc_ids = {id(p) for name in ("large", "small") if getattr(model, name, None) is not None
                for p in getattr(model, name).parameters()}
-    groups = [{"params": [p for p in model.parameters() if id(p) not in enc_ids], "lr": tc.lr}]
-    if enc_ids:
-        groups.append({"params": [p for p in model.parameters() if id(p) in enc_ids], "lr": tc.lr_encoder})
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    groups = [{"params": [p for p in trainable if id(p) not in enc_ids], "lr": tc.lr}]
+    if any(id(p) in enc_ids for p in trainable):
+        groups.append({"params": [p for p in trainable if id(p) in enc_ids], "lr": tc.lr_encoder})
     opt = torch.optim.AdamW(groups, weight_decay=tc.weight_decay)
     steps_per_epoch = len(loader)
     cycle = (tc.cycle_epochs or epochs) * steps_per_epoch
@@ -99,10 +105,11 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     for epoch in range(epochs):
         for batch in loader:
             batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
-            losses = model.losses(batch, forecast_weight=cfg.loss.forecast, mask_weight=cfg.loss.mask)
+            losses = model.losses(batch, forecast_weight=cfg.loss.forecast, mask_weight=cfg.loss.mask,
+                                  large_fn=large_fn)
             opt.zero_grad(set_to_none=True)
             losses["loss"].backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+            torch.nn.utils.clip_grad_norm_(trainable, tc.grad_clip)
             opt.step()
             sched.step()
             step += 1
@@ -123,7 +130,7 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     model.to("cpu").eval()
     extra = {"steps": step, "epochs_done": step / steps_per_epoch, "seed": seed, "device": device,
              "stopped_by_time_cap": stopped, "minutes": (time.perf_counter() - t0) / 60.0,
-             "samples": len(ds)}
+             "samples": len(ds), "large_cached_frames": len(large_fn.cache) if large_fn else None}
     if cfg.kind == "encoder":
         save_encoder(ckpt_path, model.large, cfg.model.encoder, extra)
     else:
@@ -141,6 +148,43 @@ def pretrain_encoder(data_dir, epochs: int | None = None, device: str = "cpu", o
     demonstrations (the role CLIP plays in the paper) -> <out_dir>/encoder_pretrained.pt."""
     return train("encoder", data_dir, epochs, device, out_dir, seed, max_minutes, progress,
                  config=config, encoder_init=None)
+
+
+class FrozenFeatures:
+    """f_large's features per frame (route, tick), computed once: a frozen encoder gives the same
+    every epoch. Stored fp16 on the CPU (pooled, or all patch tokens when the mask reads them);
+    the same rounded values are returned on first and later use, so runs stay reproducible."""
+
+    def __init__(self, model, keep_patches: bool, max_bytes: int):
+        self.model, self.keep_patches, self.max_bytes = model, keep_patches, max_bytes
+        self.cache: dict[tuple, torch.Tensor] = {}
+        self.bytes = 0
+
+    def __call__(self, images: torch.Tensor, batch: dict, which: str) -> torch.Tensor:
+        tick_key = "tick" if which == "image" else "tick_past"
+        if "route" not in batch or tick_key not in batch:
+            with torch.no_grad():
+                return self._encode(images)
+        keys = list(zip(batch["route"], torch.as_tensor(batch[tick_key]).tolist()))
+        missing = {}
+        for i, k in enumerate(keys):
+            if k not in self.cache and k not in missing:
+                missing[k] = i
+        fresh = {}
+        if missing:
+            with torch.no_grad():
+                feats = self._encode(images[list(missing.values())]).half().cpu()
+            for k, f in zip(missing, feats):
+                fresh[k] = f
+                if self.bytes < self.max_bytes:
+                    self.cache[k] = f
+                    self.bytes += f.numel() * f.element_size()
+        out = torch.stack([self.cache[k] if k in self.cache else fresh[k] for k in keys])
+        return out.float().to(images.device)
+
+    def _encode(self, images: torch.Tensor) -> torch.Tensor:
+        t = self.model.encode_large(images)
+        return t if self.keep_patches else self.model.pool(t)
 
 
 def lr_factor(step: int, warmup: int, cycle: int, floor: float) -> float:

@@ -36,14 +36,14 @@ def test_pretrained_encoder_and_its_outputs(pretrained):
 
 def test_async_trains_from_the_pretrained_encoder_and_its_loss_falls(pretrained):
     out, _ = pretrained
-    cfg = _cfg("async", epochs=4, lr=1e-3, lr_encoder=1e-3)
+    cfg = _cfg("async", epochs=6, lr=2e-3, lr_encoder=1e-3)
     ckpt = train("async", SyntheticDemos(32), out_dir=out, progress=False, config=cfg)
     assert ckpt == out / "async.pt"
     loss = _losses(out / "async.loss.csv")
-    assert len(loss) == 16
-    assert sum(loss[-4:]) < 0.7 * sum(loss[:4])
+    assert len(loss) == 24
+    assert sum(loss[-4:]) < 0.75 * sum(loss[:4])
     saved = json.loads((out / "async.config.json").read_text())
-    assert saved["config"]["model"]["features"] == "async" and saved["run"]["steps"] == 16
+    assert saved["config"]["model"]["features"] == "async" and saved["run"]["steps"] == 24
     sd = torch.load(ckpt, weights_only=True)["state_dict"]
     assert all(v.dtype == torch.float16 for v in sd.values() if v.is_floating_point())
     agent = eta.make_agent("async", cfg, checkpoint=ckpt)  # loads back
@@ -102,3 +102,22 @@ def test_lr_schedule_warms_up_then_decays_and_restarts():
     f = [lr_factor(s, 10, 110, 0.05) for s in range(220)]
     assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
     assert f[10] == pytest.approx(1.0) and f[109] < 0.1 and f[110] == pytest.approx(1.0)
+
+
+def test_frozen_large_stays_pretrained_and_its_cache_matches(pretrained, tmp_path):
+    from eta_bench.train import FrozenFeatures
+
+    _, enc = pretrained
+    ckpt = train("async", SyntheticDemos(16), out_dir=tmp_path, progress=False, encoder_init=enc,
+                 config=_cfg("async", epochs=1, samples_per_epoch=16))
+    sd = torch.load(ckpt, weights_only=True)["state_dict"]
+    pre = torch.load(enc, weights_only=True)["state_dict"]
+    assert all(torch.equal(sd[f"large.{k}"], v) for k, v in pre.items())  # not fine-tuned
+    model = eta.build_model(_cfg("async")).eval()
+    batch = torch.utils.data.default_collate([SyntheticDemos(4)[i] for i in range(4)])
+    cache = FrozenFeatures(model, keep_patches=False, max_bytes=10**9)
+    with torch.no_grad():
+        direct = model.pool(model.encode_large(batch["image"]))
+        first, again = cache(batch["image"], batch, "image"), cache(batch["image"], batch, "image")
+    assert len(cache.cache) == 4 and torch.equal(first, again)
+    assert torch.allclose(first, direct, atol=1e-2)

@@ -6,6 +6,7 @@ import collections
 import dataclasses
 import json
 import math
+import os
 import threading
 import time
 import tomllib
@@ -87,6 +88,10 @@ class TrainConfig:
     cycle_epochs: int = 0
     min_lr_ratio: float = 0.05  # cosine floor, relative to the peak lr
     grad_clip: float = 1.0
+    finetune_large: bool = False  # False: f_large stays as pre-trained (frozen, its features
+    #   cached per frame), which is what fits the 2-core CPU budget; the small encoder, forecaster,
+    #   action model and mask head train. True: the paper's full fine-tuning (a GPU's job).
+    cache_gb: float = 4.0  # [GB] cap of the frozen f_large feature cache
     max_minutes: float = 45.0  # [min] wall-clock cap of one training run (0: none)
     sampler: str = "balanced"  # bucket weighting (eta_bench.data.buckets.frame_weights): balanced | max
 
@@ -132,6 +137,8 @@ class RuntimeConfig:
     threads: int = 1  # torch intra-op threads of the critical path (main thread)
     large_threads: int = 1  # intra-op threads of the f_large worker thread
     max_batch: int = 8  # frames the worker encodes in one batch at most
+    large_nice: int = 10  # niceness of the worker thread (Linux): under CPU contention the
+    #                       critical path keeps its core and the worker falls behind instead
     delta: float = 0.5  # [s] age of the frame f_large sees in the async variants
 
 
@@ -234,7 +241,7 @@ def tiny(cfg: AgentConfig, **train) -> AgentConfig:
     m = cfg.model
     model = dataclasses.replace(
         m, encoder=dataclasses.replace(m.encoder, dim=32, depth=6, heads=2),
-        action=ActionConfig(dim=32, depth=2, heads=2), forecast=ForecastConfig(depth=2, heads=2))
+        action=ActionConfig(dim=32, depth=2, heads=2), forecast=ForecastConfig(depth=2, heads=2, mlp_ratio=2.0))
     tr = dataclasses.replace(cfg.train, **{"batch_size": 8, "warmup_steps": 2, "max_minutes": 0.0, **train})
     return dataclasses.replace(cfg, model=model, mlp=MlpConfig(hidden=32, depth=2), train=tr)
 
@@ -417,8 +424,9 @@ class LargeEncoderEngine:
     worker never falls behind by more than a batch.
     """
 
-    def __init__(self, encode: Callable[[torch.Tensor], torch.Tensor], max_batch: int = 8, threads: int = 1):
-        self.encode, self.max_batch, self.threads = encode, max_batch, threads
+    def __init__(self, encode: Callable[[torch.Tensor], torch.Tensor], max_batch: int = 8, threads: int = 1,
+                 nice: int = 0):
+        self.encode, self.max_batch, self.threads, self.nice = encode, max_batch, threads, nice
         self._cv = threading.Condition()
         self._queue: collections.deque = collections.deque()  # (epoch, key, image (3, H, W))
         self._cache: dict[int, torch.Tensor] = {}
@@ -487,6 +495,11 @@ class LargeEncoderEngine:
 
     def _run(self) -> None:
         torch.set_num_threads(self.threads)
+        if self.nice and hasattr(os, "setpriority"):
+            try:  # this thread only: Linux applies PRIO_PROCESS to a thread id
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+            except OSError:
+                pass
         while True:
             with self._cv:
                 self._cv.wait_for(lambda: self._queue or self._stop)
@@ -530,11 +543,13 @@ class LearnedAgent(Agent, nn.Module):
             self.weights = str(path)
         self.controller = WaypointController(cfg.controller)
         self.predicted_path: np.ndarray | None = None
-        self._latency: list[float] = []
+        self._latency: list[float] = []  # [ms] wall time of the critical path, per tick
+        self._cpu: list[float] = []  # [ms] CPU time of the calling thread over the same section
 
     def reset(self, route=None) -> None:
         self.controller.reset()
         self._latency = []
+        self._cpu = []
         self.predicted_path = None
 
     def last_latency_ms(self) -> float | None:
@@ -545,9 +560,13 @@ class LearnedAgent(Agent, nn.Module):
 
     def info(self) -> dict:
         t = np.array(self._latency[WARMUP_TICKS:] if len(self._latency) > WARMUP_TICKS else self._latency)
+        c = np.array(self._cpu[WARMUP_TICKS:] if len(self._cpu) > WARMUP_TICKS else self._cpu)
         med = float(np.median(t)) if t.size else None
         p95 = float(np.percentile(t, 95)) if t.size else None
+        # cpu_ms_median: the critical path's own CPU time (intra-op threads = 1), which other
+        # processes competing for the cores do not inflate; wall time is what the runner uses.
         return {"latency_ms_median": med, "latency_ms_p95": p95, "median_ms": med, "p95_ms": p95,
+                "cpu_ms_median": float(np.median(c)) if c.size else None,
                 "large_encoder_frames_per_s": self._large_fps(),
                 "mode": "async" if self.cfg.is_async else "sync", "weights": self.weights}
 
@@ -583,7 +602,8 @@ class EtaAgent(LearnedAgent):
         m = self.model
         self.large = CallRecorder(m.large) if m.large is not None else None
         self.engine = (LargeEncoderEngine(lambda x: m.pool(self.large(x)), cfg.runtime.max_batch,
-                                          cfg.runtime.large_threads) if cfg.is_async else None)
+                                          cfg.runtime.large_threads, cfg.runtime.large_nice)
+                       if cfg.is_async else None)
         self._history: dict[int, tuple] = {}  # frame key [ms] -> (residuals, speed, target points)
         self.stale_ticks = 0
         self.waited_ms = 0.0
@@ -622,7 +642,7 @@ class EtaAgent(LearnedAgent):
 
     @torch.inference_mode()
     def act(self, obs: Observation) -> np.ndarray:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         waited = 0.0
         m, cfg = self.model, self.cfg
         img, speed, tp = _inputs(obs)
@@ -655,6 +675,7 @@ class EtaAgent(LearnedAgent):
                 del self._history[old]
         ctrl = self._control(res, float(obs.speed))
         self._latency.append(1000.0 * (time.perf_counter() - t0 - waited))
+        self._cpu.append(1000.0 * (time.thread_time() - c0))
         self.waited_ms += 1000.0 * waited
         return ctrl
 
@@ -677,12 +698,13 @@ class MlpAgent(LearnedAgent):
 
     @torch.inference_mode()
     def act(self, obs: Observation) -> np.ndarray:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         speed = torch.tensor([float(obs.speed)])
         tp = torch.as_tensor(np.asarray(obs.target_points, dtype=np.float32)).reshape(1, 2, 2)
         res = self.model(speed, tp, torch.tensor([int(obs.command)]))
         ctrl = self._control(res, float(obs.speed))
         self._latency.append(1000.0 * (time.perf_counter() - t0))
+        self._cpu.append(1000.0 * (time.thread_time() - c0))
         return ctrl
 
 
@@ -730,23 +752,28 @@ def bench_agents(ticks: int = 100, agents: list[str] | None = None, hz: float | 
         cfg = load_config(name, config_dir)
         path = AGENTS_DIR / f"{cfg.checkpoint_name}.pt"
         agent = make_agent(name, cfg, checkpoint=path if path.is_file() else False)
-        agent.reset(None)
-        try:
-            t_next = time.perf_counter()
-            for obs in synthetic_observations(ticks):
-                agent.act(obs)
-                if hz:
-                    t_next += 1.0 / hz
-                    time.sleep(max(0.0, t_next - time.perf_counter()))
-            info = agent.info()
-        finally:
-            agent.close()
-        rows.append({"agent": name, "latency_ms_median": info["latency_ms_median"],
-                     "latency_ms_p95": info["latency_ms_p95"],
-                     "large_encoder_frames_per_s": info["large_encoder_frames_per_s"],
-                     "mode": info["mode"], "weights": "trained" if info["weights"] != "untrained" else "untrained",
-                     "params": n_params(agent.model)})
+        rows.append(time_agent(agent, ticks, hz))
     return rows
+
+
+def time_agent(agent: LearnedAgent, ticks: int = 100, hz: float | None = 20.0) -> dict:
+    """One agent over the synthetic stream (closed afterwards) -> its bench row."""
+    agent.reset(None)
+    try:
+        t_next = time.perf_counter()
+        for obs in synthetic_observations(ticks):
+            agent.act(obs)
+            if hz:
+                t_next += 1.0 / hz
+                time.sleep(max(0.0, t_next - time.perf_counter()))
+        info = agent.info()
+    finally:
+        agent.close()
+    return {"agent": agent.name, "latency_ms_median": info["latency_ms_median"],
+            "latency_ms_p95": info["latency_ms_p95"], "cpu_ms_median": info["cpu_ms_median"],
+            "large_encoder_frames_per_s": info["large_encoder_frames_per_s"],
+            "mode": info["mode"], "weights": "trained" if info["weights"] != "untrained" else "untrained",
+            "params": n_params(agent.model), "stale_ticks": info.get("stale_ticks", 0)}
 
 
 def model_sizes(config_dir: str | Path | None = None) -> dict[str, dict]:

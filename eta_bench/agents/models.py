@@ -61,7 +61,7 @@ class ActionConfig:
     """Decoder-only (causal) transformer from scratch, pre-norm, with learned action queries."""
 
     dim: int = 128
-    depth: int = 4
+    depth: int = 3
     heads: int = 4
     mlp_ratio: float = 4.0
 
@@ -76,7 +76,7 @@ class ForecastConfig:
 
     depth: int = 2
     heads: int = 3
-    mlp_ratio: float = 4.0
+    mlp_ratio: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -331,30 +331,40 @@ class EtaModel(nn.Module):
         return self.action(visual, speed, target_points)
 
     # --- training ---
+    def pool_any(self, tokens: torch.Tensor) -> torch.Tensor:
+        """Pool patch tokens; tokens that are pooled already pass through."""
+        return self.pool(tokens) if tokens.shape[1] == self.grid[0] * self.grid[1] else tokens
+
     def losses(self, batch: dict, forecast_weight: float = 0.5, mask_weight: float = 1 / 16,
-               features: str | None = None) -> dict[str, torch.Tensor]:
+               features: str | None = None, large_fn=None) -> dict[str, torch.Tensor]:
         """Weighted losses of one batch; "loss" is their sum. `features` overrides the config's
-        (the test-time swap of variant F)."""
+        (the test-time swap of variant F). large_fn(images, batch, which) -> tokens replaces
+        f_large (a frozen encoder's feature cache; which is "image" or "image_past"); it may
+        return patch tokens or pooled ones."""
         feats = features or self.cfg.features
-        img = batch["image"]
+
+        def large(which):
+            img = batch[which]
+            return self.encode_large(img) if large_fn is None else large_fn(img, batch, which)
+
         out: dict[str, torch.Tensor] = {}
         tokens = {}
         visual = []
         if feats in ("large", "gt"):
-            tokens["large"] = self.encode_large(img)
-            visual.append(self.pool(tokens["large"]))
+            tokens["large"] = large("image")
+            visual.append(self.pool_any(tokens["large"]))
         if feats in ("async", "forecast"):
-            past = self.pool(self.encode_large(batch["image_past"]))
+            past = self.pool_any(large("image_past"))
             action_past = action_to_residuals(batch["waypoints_past"].float(), batch["path_past"].float())
             fc = self.forecast(past, action_past, batch["speed_past"], batch["target_points_past"])
             tokens["forecast"] = fc
             visual.append(fc)
             if forecast_weight > 0:
                 with torch.no_grad():  # stop-gradient target: f_large(frame t)
-                    target = self.pool(self.encode_large(img))
+                    target = self.pool_any(large("image"))
                 out["forecast"] = forecast_weight * F.l1_loss(fc, target)
         if feats in ("small", "async", "gt"):
-            tokens["small"] = self.encode_small(img)
+            tokens["small"] = self.encode_small(batch["image"])
             visual.append(self.pool(tokens["small"]))
         res, q = self.decode(visual, batch["speed"], batch["target_points"])
         target_res = action_to_residuals(batch["waypoints"].float(), batch["path"].float())

@@ -84,8 +84,9 @@ def test_waiting_frames_are_encoded_in_batches():
     agent.large.module = _Slow(agent.large.module, 0.05)  # f_large slower than the ticks come
     agent.reset(None)
     try:
-        for obs in eta.synthetic_observations(40):
+        for obs in eta.synthetic_observations(60):
             agent.act(obs)
+            time.sleep(0.005)  # frames come every ~6 ms, f_large takes 50 ms
         assert max(agent.engine.batch_sizes) > 1
         assert max(b for _, b, _ in agent.large.calls) > 1
         assert _main_thread_calls(agent) == 0
