@@ -32,9 +32,9 @@ class EncoderConfig:
     height: int = 128  # [px]
     width: int = 256  # [px]
     patch: int = 16  # [px]
-    dim: int = 192
+    dim: int = 256
     depth: int = 12  # blocks of the large encoder; the small one keeps the first depth // 3
-    heads: int = 3
+    heads: int = 4
     mlp_ratio: float = 4.0
 
     def __post_init__(self):
@@ -75,7 +75,7 @@ class ForecastConfig:
     """2-layer transformer encoder over the past (pooled) large tokens + conditioning."""
 
     depth: int = 2
-    heads: int = 3
+    heads: int = 4
     mlp_ratio: float = 2.0
 
 
