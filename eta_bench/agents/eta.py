@@ -568,7 +568,9 @@ class LearnedAgent(Agent, nn.Module):
         return {"latency_ms_median": med, "latency_ms_p95": p95, "median_ms": med, "p95_ms": p95,
                 "cpu_ms_median": float(np.median(c)) if c.size else None,
                 "large_encoder_frames_per_s": self._large_fps(),
-                "mode": "async" if self.cfg.is_async else "sync", "weights": self.weights}
+                "mode": "async" if self.cfg.is_async else "sync",
+                "engine": "async" if self.cfg.is_async else "sync",  # the runner overwrites "mode"
+                "weights": self.weights}
 
     def _control(self, res: torch.Tensor, speed: float) -> np.ndarray:
         wp, path = residuals_to_action(res.float())
