@@ -23,6 +23,12 @@ def _user_errors():
 
     errs = [AgentError, ResultsError, RunError, ScenarioError, UsageError]
     try:
+        from eta_bench.train import TrainError
+
+        errs.append(TrainError)
+    except ImportError:
+        pass
+    try:
         from eta_bench.data.collect import CollectError
         from eta_bench.data.shards import ShardError
 
@@ -165,7 +171,11 @@ def cmd_bench(a) -> int:
     if a.what == "sim":
         from eta_bench.bench import bench_sim
 
-        res = bench_sim(ticks=a.ticks)
+        res = bench_sim(ticks=a.ticks or 400)
+    elif a.what == "agents":
+        from eta_bench.agents.eta import bench_agents
+
+        res = bench_agents(ticks=a.ticks or 100)
     else:
         raise UsageError(f"unknown benchmark '{a.what}'")
     if a.json:
@@ -173,6 +183,33 @@ def cmd_bench(a) -> int:
     else:
         for k, v in res.items():
             print(f"{k:>28}: {v}")
+    return 0
+
+
+# --- training and the whole pipeline ----------------------------------------------------------------
+
+def cmd_train(a) -> int:
+    from eta_bench.train import train
+
+    if a.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageError("--device cuda: no CUDA device is available here")
+    if not os.path.isdir(a.data):
+        raise UsageError(f"demonstrations not found: {a.data} (make them with eta-bench collect)")
+    path = train(a.agent, a.data, epochs=a.epochs, device=a.device, out_dir=a.out, seed=a.seed,
+                 max_minutes=a.max_minutes, progress=not a.quiet)
+    print(f"checkpoint: {path}")
+    return 0
+
+
+def cmd_reproduce(a) -> int:
+    from eta_bench.reproduce import ReproduceConfig, reproduce
+
+    path = reproduce(ReproduceConfig(out=a.out, data=a.data, workers=a.workers, seeds=a.seeds,
+                                     device=a.device, retrain=a.retrain))
+    print(f"leaderboards: {path}")
     return 0
 
 
@@ -237,10 +274,31 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--out", required=True, help="PNG file")
     ss.set_defaults(fn=cmd_show_sample)
 
+    t = sub.add_parser("train", help="train an agent variant on demonstrations")
+    t.add_argument("--agent", required=True, help="variant name (agents/<name>.toml), or 'encoder' "
+                                                  "to pre-train the shared large encoder")
+    t.add_argument("--data", default="data/train", help="demonstrations folder")
+    t.add_argument("--epochs", type=int, help="override the config's epochs")
+    t.add_argument("--max-minutes", type=float, help="wall-clock cap of the run")
+    t.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", default="agents", help="checkpoint folder")
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(fn=cmd_train)
+
+    rp = sub.add_parser("reproduce", help="collection, training, evaluation and leaderboards, resumable")
+    rp.add_argument("--out", default="runs/reproduce")
+    rp.add_argument("--data", default="data/train")
+    rp.add_argument("--workers", type=int, default=2)
+    rp.add_argument("--seeds", type=int, default=3)
+    rp.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    rp.add_argument("--retrain", action="store_true", help="train even where a checkpoint exists")
+    rp.set_defaults(fn=cmd_reproduce)
+
     b = sub.add_parser("bench", help="speed benchmarks that print figures")
-    b.add_argument("what", choices=("sim",))
+    b.add_argument("what", choices=("sim", "agents"))
     b.add_argument("--json", action="store_true")
-    b.add_argument("--ticks", type=int, default=400)
+    b.add_argument("--ticks", type=int, default=None, help="ticks per measurement")
     b.set_defaults(fn=cmd_bench)
     return p
 

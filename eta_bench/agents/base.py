@@ -61,7 +61,7 @@ def builtin_agents() -> list[str]:
 
 
 def _load_builtins() -> None:
-    from eta_bench.agents import cruise, expert  # noqa: F401
+    from eta_bench.agents import cruise, eta, expert  # noqa: F401
 
 
 def load_agent(spec: str) -> Agent:
