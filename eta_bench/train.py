@@ -134,7 +134,10 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     if cfg.kind == "encoder":
         save_encoder(ckpt_path, model.large, cfg.model.encoder, extra)
     else:
-        save_checkpoint(ckpt_path, model, cfg, extra)
+        # Compact when f_large came from the encoder file beside the checkpoint: its unchanged
+        # (frozen) tensors are stored as a reference to that file, the trained ones in full.
+        shared = enc_path if cfg.kind == "eta" and encoder_init is not None else None
+        save_checkpoint(ckpt_path, model, cfg, extra, encoder=shared)
     with open(f"{stem}.config.json", "w") as f:
         json.dump({"config": cfg.to_dict(), "run": extra}, f, indent=1)
     write_loss_curves(rows, Path(f"{stem}.loss.csv"), Path(f"{stem}.loss.png"), title=cfg.name)

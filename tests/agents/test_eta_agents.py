@@ -156,3 +156,110 @@ def test_bench_agents_times_agents_side_by_side():
     for r in rows:
         assert r["latency_ms_median"] > 0 and r["weights"] in ("trained", "untrained")
     assert rows[0]["large_encoder_frames_per_s"] > 0 and rows[2]["large_encoder_frames_per_s"] is None
+
+
+# --- compact checkpoints: f_large by reference to the shared pre-trained encoder ---------------------
+
+def _trained_like(name, tmp_path, seed=0):
+    """A tiny variant initialised from a pre-trained encoder file in tmp_path (as train() does),
+    with everything but f_large moved off its initial values (as training does)."""
+    cfg = tiny(eta.load_config(name))
+    torch.manual_seed(seed)
+    enc = eta.save_encoder(tmp_path / eta.PRETRAINED, eta.build_model(cfg).large, cfg.model.encoder)
+    model = eta.build_model(cfg)
+    model.init_encoders(eta.load_encoder_state(enc, cfg.model.encoder))
+    with torch.no_grad():
+        for k, p in model.named_parameters():
+            if not k.startswith("large."):
+                p.add_(0.01 * torch.randn_like(p))
+    return cfg, model, enc
+
+
+def _controls(name, cfg, path, ticks=8):
+    agent = make_agent(name, cfg, checkpoint=path)
+    agent.reset(None)
+    try:
+        return np.stack([agent.act(obs) for obs in eta.synthetic_observations(ticks)]), agent.model.state_dict()
+    finally:
+        agent.close()
+
+
+@pytest.mark.parametrize("name", ["base", "async"])
+def test_compact_checkpoint_round_trip_is_bit_identical(name, tmp_path):
+    cfg, model, enc = _trained_like(name, tmp_path)
+    old = eta.save_checkpoint(tmp_path / f"{name}.pt", model, cfg, {"steps": 3}, encoder=None)
+    ck_old = torch.load(old, weights_only=True)
+    assert ck_old["format"] == 1 and "encoder_ref" not in ck_old  # the format the running job writes
+    old_sd = eta.checkpoint_state(old)
+    u_old, m_old = _controls(name, cfg, old)  # old format still loads
+    r = eta.compact_checkpoint(old)
+    assert r["status"] == "compacted" and r["bytes_after"] < r["bytes_before"] and r["dropped"] > 0
+    assert not list(tmp_path.glob(".*tmp"))  # no temp file left
+    ck = torch.load(old, weights_only=True)
+    ref = ck["encoder_ref"]
+    assert ck["format"] == eta.CHECKPOINT_FORMAT and ref["file"] == eta.PRETRAINED
+    assert ref["sha256"] == eta.encoder_digest(torch.load(enc, weights_only=True)["state_dict"])
+    assert not any(k.startswith("large.") for k in ck["state_dict"])  # f_large by reference only
+    if cfg.model.uses_small:  # the trained small encoder is stored
+        assert any(k.startswith("small.") for k in ck["state_dict"])
+    assert ck["extra"] == {"steps": 3} and ck["architecture"] == ck_old["architecture"]
+    new_sd = eta.checkpoint_state(old)
+    assert set(new_sd) == set(old_sd)
+    assert all(new_sd[k].dtype == v.dtype and torch.equal(new_sd[k], v) for k, v in old_sd.items())
+    u_new, m_new = _controls(name, cfg, old)
+    assert all(torch.equal(m_new[k], v) for k, v in m_old.items())
+    np.testing.assert_array_equal(u_new, u_old)
+    assert eta.compact_checkpoint(old)["status"] == "already compact"
+
+
+def test_save_checkpoint_writes_compact_beside_the_pretrained_encoder(tmp_path):
+    cfg, model, _ = _trained_like("async", tmp_path)
+    compact = eta.save_checkpoint(tmp_path / "async.pt", model, cfg)  # "auto": encoder beside it
+    full = eta.save_checkpoint(tmp_path / "full" / "async.pt", model, cfg)  # no encoder there
+    assert "encoder_ref" in torch.load(compact, weights_only=True)
+    assert "encoder_ref" not in torch.load(full, weights_only=True)
+    assert compact.stat().st_size < 0.8 * full.stat().st_size
+    a, b = eta.checkpoint_state(compact), eta.checkpoint_state(full)
+    assert set(a) == set(b) and all(torch.equal(a[k], b[k]) for k in a)
+    # an f_large that changed (fine-tuned) is stored, not referenced
+    with torch.no_grad():
+        next(model.large.parameters()).add_(1.0)
+    ck = torch.load(eta.save_checkpoint(tmp_path / "ft.pt", model, cfg), weights_only=True)
+    first = next(k for k, _ in model.named_parameters() if k.startswith("large."))
+    assert first in ck["state_dict"] and first not in ck["encoder_ref"]["keys"]
+
+
+def test_compact_checkpoint_with_a_missing_or_different_encoder_is_one_clear_line(tmp_path):
+    cfg, model, enc = _trained_like("base", tmp_path)
+    path = eta.save_checkpoint(tmp_path / "base.pt", model, cfg)
+    assert "encoder_ref" in torch.load(path, weights_only=True)
+    torch.manual_seed(123)
+    eta.save_encoder(enc, eta.build_model(cfg).large, cfg.model.encoder)  # retrained / replaced
+    with pytest.raises(CheckpointError) as e:
+        make_agent("base", cfg, checkpoint=path)
+    msg = str(e.value)
+    assert "\n" not in msg and str(path) in msg and str(enc) in msg and "sha256" in msg
+    enc.unlink()
+    with pytest.raises(CheckpointError) as e:
+        make_agent("base", cfg, checkpoint=path)
+    msg = str(e.value)
+    assert "\n" not in msg and str(path) in msg and str(enc) in msg and "missing" in msg
+
+
+def test_compact_cli_and_what_it_leaves_alone(tmp_path, capsys):
+    cfg, model, enc = _trained_like("base", tmp_path)
+    old = eta.save_checkpoint(tmp_path / "base.pt", model, cfg, encoder=None)
+    mcfg = tiny(eta.load_config("mlp"))
+    mlp = eta.save_checkpoint(tmp_path / "mlp.pt", eta.build_model(mcfg), mcfg)
+    mlp_bytes = mlp.read_bytes()
+    assert eta._main(["compact", str(old), str(mlp), str(enc)]) == 0
+    out = capsys.readouterr().out
+    assert "compacted" in out and "nothing shared" in out and "not a variant" in out
+    assert mlp.read_bytes() == mlp_bytes and "encoder_ref" in torch.load(old, weights_only=True)
+    lone = tmp_path / "lone"
+    lone.mkdir()
+    old2 = eta.save_checkpoint(lone / "base.pt", model, cfg)  # no encoder beside it
+    before = old2.read_bytes()
+    with pytest.raises(CheckpointError, match="no pre-trained encoder"):
+        eta.compact_checkpoint(old2)
+    assert old2.read_bytes() == before
