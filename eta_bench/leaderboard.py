@@ -169,6 +169,11 @@ def group_scores(group: RunGroup, comfort_mode: str = "b2d") -> dict[str, SuiteS
     return out
 
 
+def _mean_or_none(values):
+    v = [x for x in values if x is not None]
+    return sum(v) / len(v) if v else None
+
+
 def load_rows(paths, n_routes: int | None = None, comfort_mode: str = "b2d",
               agents: Mapping[str, str] | None = None,
               metric_dir: str | os.PathLike | None = None) -> list[dict]:
@@ -207,6 +212,10 @@ def load_rows(paths, n_routes: int | None = None, comfort_mode: str = "b2d",
             "latency_ms": agg["latency_ms"]["mean"],
             "latency_mode": (modes.pop() if len(modes) == 1 else "mixed") if modes else None,
             "abilities": {a: agg["abilities"][a]["mean"] for a in ABILITY_COLUMNS},
+            # Plain success per ability (no Traffic_Signs junction credit), mean over seeds.
+            "ability_success": {a: _mean_or_none([(s.ability_success or {}).get(a)
+                                                  for s in scores.values()])
+                                for a in ABILITY_COLUMNS if a != "mean"},
             "route_completion": agg["route_completion"]["mean"],
             "infraction_penalty": agg["infraction_penalty"]["mean"],
             "std": {

@@ -137,6 +137,8 @@ class SuiteScore:
     ability_counts: dict  # ability -> [credited, evaluated]
     latency_ms: float | None  # [ms] mean over routes reporting it
     latency_mode: str | None  # how it was measured; "mixed" if routes disagree
+    # Ability -> % of its evaluated routes that succeeded, with no Traffic_Signs junction credit.
+    ability_success: dict | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -200,6 +202,12 @@ def suite_scores(records: Sequence[Mapping], n_routes: int, comfort_mode: str = 
             counts[a][0] += int(credited)
             counts[a][1] += 1
     abilities = {a: (100.0 * k / n if n else None) for a, (k, n) in counts.items()}
+    pure = {a: [0, 0] for a in T.ABILITY_NAMES}
+    for r, ok in zip(records, success):
+        for a in T.abilities_of(record_scenario_type(r)):
+            pure[a][0] += int(ok)
+            pure[a][1] += 1
+    ability_success = {a: (100.0 * k / n if n else None) for a, (k, n) in pure.items()}
     defined = [v for v in abilities.values() if v is not None]
     # Bench2Drive's mean is the plain average of the five; a suite that lacks an ability's
     # types (small dev suites) averages the ones it has.
@@ -234,6 +242,7 @@ def suite_scores(records: Sequence[Mapping], n_routes: int, comfort_mode: str = 
         ability_counts=counts,
         latency_ms=sum(ms) / len(ms) if ms else None,
         latency_mode=(modes.pop() if len(modes) == 1 else "mixed") if modes else None,
+        ability_success=ability_success,
     )
 
 

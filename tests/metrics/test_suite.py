@@ -83,6 +83,9 @@ def test_traffic_signs_credit_does_not_spill_into_the_other_ability():
     s = suite_scores([r], n_routes=1)
     assert s.abilities["Traffic_Signs"] == 100.0
     assert s.abilities["Emergency_Brake"] == 0.0
+    # Plain success per ability carries no credit: 0 % for both.
+    assert s.ability_success["Traffic_Signs"] == 0.0 and s.ability_success["Emergency_Brake"] == 0.0
+    assert s.ability_success["Merging"] is None  # no route of that ability
 
 
 def test_efficiency_over_routes_with_checkpoints():
