@@ -10,7 +10,10 @@ import numpy as np
 
 from eta_bench.agents import control
 from eta_bench.agents.base import Agent, register_agent
+from highway_env.road.lane import CircularLane
+
 from eta_bench.sim import actors as ac
+from eta_bench.sim import roads
 from eta_bench.sim.env import Observation, to_ego_frame
 from eta_bench.sim.world import Command
 
@@ -30,6 +33,7 @@ class ExpertConfig:
     speed_yaw_rate: float = 0.6
     speed_junction_speed: float = 8.0
     speed_decel_plan: float = 1.5
+    speed_min_radius: float = 6.0
     idm_acc: float = 2.0
     idm_decel: float = 2.5
     idm_delta: float = 4.0
@@ -64,12 +68,16 @@ class ExpertConfig:
     junction_pet_after: float = 2.5
     junction_go_acc: float = 1.5
     junction_radius: float = 1.4
+    junction_actor_range: float = 90.0
+    junction_conflict_margin: float = 0.6
+    junction_wait_back: float = 0.5
     lane_change_follower_brake: float = 2.0
     lane_change_follower_time_gap: float = 0.8
     lane_change_leader_gap: float = 4.0
     lane_change_ramp_min: float = 8.0
     lane_change_ramp_time: float = 1.2
     lane_change_check_dist: float = 40.0
+    lane_change_nudge: float = 1.0
     overtake_detect_range: float = 45.0
     overtake_slow_share: float = 0.5
     overtake_margin_before: float = 3.0
@@ -80,6 +88,10 @@ class ExpertConfig:
     overtake_nudge_max: float = 1.3
     overtake_nudge_margin: float = 0.5
     emergency_detect_range: float = 100.0
+    walker_margin: float = 1.0
+    walker_decel: float = 4.0
+    walker_reaction: float = 0.3
+    walker_min_speed: float = 1.5
 
     @staticmethod
     def load(path: str = CONFIG_PATH) -> "ExpertConfig":
@@ -118,6 +130,8 @@ class _Bridge:
     deadline: float
     state: str = "wait"  # wait | native | deferred | released | done
     s_go: float = 0.0
+    s_early: float = 0.0
+    ramp: float = 8.0
 
 
 @dataclass
@@ -157,9 +171,10 @@ class ExpertAgent(Agent):
     def _setup(self, w) -> None:
         self._world = w
         r = w.route
-        self.base = r.points
+        self.base = self._feasible(r.points, r.s)
         self.s = r.s
-        self.fwd = r.forward
+        d = np.gradient(self.base, axis=0)
+        self.fwd = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
         self.right = np.stack([-self.fwd[:, 1], self.fwd[:, 0]], 1)
         self.P = len(self.s)
         self.shift = np.zeros(self.P)
@@ -173,6 +188,7 @@ class ExpertAgent(Agent):
         self.ev_yield = False
         self.overtake_state = None
         heading = np.unwrap(np.arctan2(self.fwd[:, 1], self.fwd[:, 0]))
+        self.kappa = np.convolve(np.gradient(heading, self.s), np.ones(3) / 3, mode="same")
         k = np.abs(np.gradient(heading, self.s))
         self.curv = np.convolve(k, np.ones(5) / 5, mode="same")  # Shape: (P,)
         # Stop lines along the route.
@@ -189,16 +205,33 @@ class ExpertAgent(Agent):
                 self.signs.append((i, s))
         # Junction boxes along the route: (s_in, s_out, junction, signalised).
         self.junctions = []
+        route_lanes = {leg.lane for leg in r.legs}
         for jn in w.layout.junctions:
             inside = np.all(np.abs(self.base - jn.center) <= jn.radius, axis=1)
             if inside.any():
                 idx = np.nonzero(inside)[0]
                 s_in, s_out = float(self.s[idx[0]]), float(self.s[idx[-1]])
                 sig = any(s_in - 5.0 <= s <= s_in + 1.0 for _, s in self.lights)
-                self.junctions.append([s_in, s_out, jn, sig, "wait"])
+                s_conf = self._conflict_s(w, jn, route_lanes, s_in, s_out)
+                self.junctions.append([s_in, s_out, jn, sig, "wait", s_conf])
         self.in_junction = np.zeros(self.P, bool)
         for s_in, s_out, *_ in self.junctions:
             self.in_junction |= (self.s >= s_in) & (self.s <= s_out)
+        # Walkers that start when the ego reaches a point: (walker, trigger progress, route s
+        # where their path meets the ego's, half extent along the route there).
+        self.trig_walkers = []
+        for wk in w.walkers:
+            if wk.trigger is None:
+                continue
+            seg = np.linspace(0.0, wk.cum[-1], max(2, int(wk.cum[-1] / 0.25) + 1))
+            wp = np.stack([np.interp(seg, wk.cum, wk.path[:, 0]),
+                           np.interp(seg, wk.cum, wk.path[:, 1])], 1)
+            d = np.linalg.norm(self.base[:, None, :] - wp[None, :, :], axis=2)
+            near = d.min(1) < EGO_W / 2 + wk.LENGTH / 2 + 0.5
+            near &= self.s > wk.trigger
+            if near.any():
+                self.trig_walkers.append((wk, float(wk.trigger), float(self.s[np.argmax(near)]),
+                                          0.5 * max(wk.LENGTH, wk.WIDTH)))
         # Route lane changes.
         self.bridges: list[_Bridge] = []
         net = w.layout.network
@@ -211,8 +244,10 @@ class ExpertAgent(Agent):
             sa, sb = self._route_s_of(pa, 3.0), self._route_s_of(pb, 3.0)
             if sa is None or sb is None or sb <= sa:
                 continue
-            ia = int(round(sa))
-            D = float(np.dot(pb - pa, self.right[ia]))
+            # Lateral size of the move, across the old lane (the path's own tangent at the kink
+            # already leans into the bridge).
+            h_old = w.layout.lane(legs[k - 1].lane).heading_at(legs[k - 1].s1)
+            D = float(np.dot(pb - pa, [-np.sin(h_old), np.cos(h_old)]))
             a, b, i = legs[k].lane
             lanes = {legs[k].lane} | {(x, a, i) for x in net.graph if a in net.graph[x]
                                       and len(net.graph[x][a]) > i}
@@ -220,7 +255,63 @@ class ExpertAgent(Agent):
             old_end = self._route_s_of(old.position(old.length, 0.0), 1e9)
             dead = min(sb + 40.0, old_end - 8.0 if old_end is not None else 1e9,
                        self.s[-1] - 5.0)
-            self.bridges.append(_Bridge(sa, sb, D, lanes, max(dead, sb)))
+            br = _Bridge(sa, sb, D, lanes, max(dead, sb))
+            # How far back the move may start: the stretch before s_a where the point D aside
+            # of the old lane lies on the target road.
+            br.s_early = sa
+            for q in range(int(sa) - 1, max(int(sa) - 80, 0), -1):
+                p_t = self.base[q] + D * self.right[q]
+                li = net.get_closest_lane_index(p_t)
+                if li[:2] not in {x[:2] for x in lanes} or li[2] != legs[k].lane[2]:
+                    break
+                if abs(net.get_lane(li).local_coordinates(p_t)[1]) > 0.5:
+                    break
+                br.s_early = float(q)
+            self.bridges.append(br)
+
+    def _conflict_s(self, w, jn, route_lanes, s_in, s_out) -> float:
+        """Route s [m] where the ego's centre first comes within reach of another arm's lane
+        through the junction: highway-env traffic takes any car within lane width / 2 + 1 m of
+        its lane (or of the next one) for its leader, so an ego waiting there stops the very
+        traffic it waits for. The ego waits before it."""
+        own_arms = {k for k, li in jn.approaches.items() if li in route_lanes}
+        lanes = [li for (k, m), li in jn.connectors.items() if k not in own_arms
+                 and li not in route_lanes]
+        lanes += [li for k, li in jn.approaches.items() if k not in own_arms]
+        pts = []
+        for li in lanes:
+            ln = w.layout.lane(li)
+            ext = 0.0 if isinstance(ln, CircularLane) else 5.0
+            for q in np.arange(-ext, ln.length + ext + 1e-9, 0.5):
+                pts.append(ln.position(q, 0.0))
+        if not pts:
+            return s_out
+        pts = np.array(pts)
+        reach = 0.5 * roads.LANE_WIDTH + 1.0 + self.cfg.junction_conflict_margin
+        sel = np.nonzero((self.s >= s_in - 10.0) & (self.s <= s_out))[0]
+        d = np.min(np.linalg.norm(self.base[sel][:, None, :] - pts[None, :, :], axis=2), axis=1)
+        hit = np.nonzero(d < reach)[0]
+        return float(self.s[sel[hit[0]]]) if len(hit) else s_out
+
+    def _feasible(self, pts: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """The route points smoothed where their curvature exceeds what the car can steer
+        (highway-env's bicycle at the steering limit: radius L/2 / sin(atan(tan(max)/2)) with
+        L = 5 m, about 5.6 m; junction right turns are 5.25 m arcs), so that the planned path is
+        the path driven."""
+        k_max = 1.0 / self.cfg.speed_min_radius
+        p = pts.copy()
+        for _ in range(60):
+            d1 = np.gradient(p, axis=0)
+            d2 = np.gradient(d1, axis=0)
+            k = np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.maximum(
+                np.linalg.norm(d1, axis=1) ** 3, 1e-9)
+            bad = np.nonzero(k[2:-2] > k_max)[0] + 2
+            if len(bad) == 0:
+                break
+            sel = np.unique(np.clip(np.concatenate([bad - 2, bad - 1, bad, bad + 1, bad + 2]),
+                                    1, len(p) - 2))
+            p[sel] = 0.25 * p[sel - 1] + 0.5 * p[sel] + 0.25 * p[sel + 1]
+        return p
 
     def _route_s_of(self, p, tol: float = 1.0):
         d = np.linalg.norm(self.base - np.asarray(p), axis=1)
@@ -270,6 +361,18 @@ class ExpertAgent(Agent):
         v0 = min(v_nom, v_allow)
         if v_allow < v_nom - 0.1:
             cause = "curve/junction"
+        # A walker that starts once the ego reaches its trigger: there the ego must still be
+        # able to stop short of the walker's path (privileged: the script is known).
+        prog = float(getattr(w, "ego_progress", s_e))
+        for wk, s_trig, s_c, half in self.trig_walkers:
+            if wk.active or wk.done or prog > s_trig or s_e > s_c:
+                continue
+            room = s_c - half - (s_trig + EGO_L / 2) - cfg.walker_margin
+            b, tr = cfg.walker_decel, cfg.walker_reaction
+            v_t = max(-b * tr + np.sqrt((b * tr) ** 2 + 2 * b * max(room, 0.0)), cfg.walker_min_speed)
+            v_w = float(np.sqrt(v_t ** 2 + 2 * cfg.speed_decel_plan * max(s_trig - prog, 0.0)))
+            if v_w < v0:
+                v0, cause = v_w, f"walker_trigger:{wk.kind}:{wk.actor_id}"
         acc = _idm(cfg, v, v0, 1e6, 0.0, 0.0, 0.0)
         hazards = {}
         front = s_e + EGO_L / 2
@@ -321,12 +424,13 @@ class ExpertAgent(Agent):
             hazards["stop_sign"] = True
         # Junction gates.
         for jrec in self.junctions:
-            s_in, s_out, jn, sig, state = jrec
+            s_in, s_out, jn, sig, state, s_conf = jrec
             if s_e > s_out or state == "go":
                 continue
-            stop_s = s_in - 0.5
-            if sig:
-                stop_s = s_in + EGO_L + 0.5  # wait in the box: rear past the line, clear of oncoming
+            # Wait with the centre short of the first conflict: at the line, or (on green at a
+            # light) in the box, rear past the line, short of the oncoming lanes.
+            stop_s = s_conf - cfg.junction_wait_back + EGO_L / 2
+            stop_s = min(stop_s, s_in + EGO_L + 0.5) if sig else min(stop_s, s_in - 0.5)
             if front > stop_s + 1.0 and state != "wait":
                 continue
             if front < s_in - cfg.junction_check_dist:
@@ -377,6 +481,13 @@ class ExpertAgent(Agent):
         # Lateral: pure pursuit on the planned path.
         ld = control.lookahead(v) + cfg.control_lookahead_extra
         tgt = control.point_ahead(path, self.s, s_e, ld)
+        # Pure pursuit cuts a curve of radius R by about R - sqrt(R^2 - ld^2): aim at the circle
+        # of radius sqrt(R^2 + ld^2) instead, so that the car drives the planned path.
+        kt = float(np.interp(s_e + ld, self.s, self.kappa))
+        if abs(kt) > 1e-3:
+            R = 1.0 / abs(kt)
+            it = int(np.clip(s_e + ld, 0, self.P - 1))
+            tgt = tgt - np.sign(kt) * self.right[it] * (np.sqrt(R * R + ld * ld) - R)
         tgt_e = to_ego_frame(obs.pose, tgt)
         steer = control.pursuit_steer(tgt_e)
         st_step = cfg.control_steer_rate * 0.05
@@ -512,14 +623,50 @@ class ExpertAgent(Agent):
         vel = V[:, None] * np.stack([np.cos(H), np.sin(H)], 1)
         # Shape: (N, T, 2)
         Pt = P[:, None, :] + vel[:, None, :] * t[None, :, None]
-        ob = self._corners(Pt, np.repeat(H[:, None], len(t), 1), np.repeat(L[:, None], len(t), 1),
+        Ht = np.repeat(H[:, None], len(t), 1)
+        for r, i in enumerate(idx):
+            a = acts["obj"][i]
+            if isinstance(a, ac.Walker) and a.kind == "vehicle" and a.active and not a.done:
+                # A scripted car: its path and speed profile are known (privileged).
+                Pt[r], Ht[r] = self._walker_future(a, t)
+        # Bounding circles first: only pairs that can touch get the box test.
+        ec = eb.mean(-2)  # Shape: (T, 2)
+        r_e = 0.5 * np.hypot(*(eb[0, 0] - eb[0, 2]))
+        r_a = 0.5 * np.hypot(L, Wd)
+        near = np.linalg.norm(Pt - ec[None], axis=-1) <= (r_a[:, None] + r_e)  # Shape: (N, T)
+        rows = np.nonzero(near.any(1))[0]
+        if len(rows) == 0:
+            return None, None
+        idx, Pt, Ht, L, Wd = idx[rows], Pt[rows], Ht[rows], L[rows], Wd[rows]
+        ob = self._corners(Pt, Ht, np.repeat(L[:, None], len(t), 1),
                            np.repeat(Wd[:, None], len(t), 1))  # Shape: (N, T, 4, 2)
-        hit = _overlap(eb[None], ob)  # Shape: (N, T)
+        hit = _overlap(eb[None], ob) & near[rows]  # Shape: (N, T)
         if not hit.any():
             return None, None
         ti = np.nonzero(hit.any(0))[0][0]
         who = idx[np.nonzero(hit[:, ti])[0][0]]
         return float(t[ti]), f"{acts['kind'][who]}:{acts['id'][who]}"
+
+    @staticmethod
+    def _walker_future(a, t):
+        """Positions (T, 2) and headings (T,) of a scripted walker over times t, with its
+        acceleration towards its (profile) target speed."""
+        target = a.cruise_speed
+        if a.profile is not None:
+            target = float(np.interp(a.s, a.profile[:, 0], a.profile[:, 1]))
+        v0 = float(a.speed)
+        if a.accel is None:
+            sp = target * t
+        else:
+            t_r = abs(target - v0) / max(a.accel, 1e-6)
+            sg = np.sign(target - v0)
+            tt = np.minimum(t, t_r)
+            sp = v0 * tt + 0.5 * sg * a.accel * tt ** 2 + target * np.maximum(t - t_r, 0.0)
+        sp = np.minimum(a.s + sp, a.cum[-1])
+        pts = np.stack([np.interp(sp, a.cum, a.path[:, 0]), np.interp(sp, a.cum, a.path[:, 1])], 1)
+        k = np.clip(np.searchsorted(a.cum, sp, side="right") - 1, 0, len(a.seg_len) - 1)
+        d = a.path[k + 1] - a.path[k]
+        return pts, np.arctan2(d[:, 1], d[:, 0])
 
     def _yaw_e(self) -> float:
         return float(self._world.ego.heading)
@@ -549,15 +696,20 @@ class ExpertAgent(Agent):
         # Only the part of the ego path from the junction entry on matters.
         cand = []
         ego_lane = w.ego.lane_index
-        for i, a in enumerate(acts["obj"]):
-            if not isinstance(a, ac.TrafficCar) and acts["kind"][i] != "vehicle":
+        # Farther than the box forecasts: a car 8 s away at 10 m/s matters here.
+        R = cfg.junction_actor_range
+        pe = w.ego.position
+        movers = [a for a in w.road.vehicles if a is not w.ego] + [
+            a for a in w.walkers if a.kind == "vehicle"]
+        for a in movers:
+            if abs(a.position[0] - pe[0]) > R or abs(a.position[1] - pe[1]) > R:
                 continue
-            if acts["v"][i] < 0.3:
+            if max(float(a.speed), 0.0) < 0.3:
                 continue
             if getattr(a, "lane_index", None) is not None and ego_lane is not None and \
                     a.lane_index[:2] == ego_lane[:2]:
                 continue  # same lane as the ego: leader or follower, IDM's business
-            cand.append(i)
+            cand.append(a)
         if not cand:
             return True
         in_box = ss <= s_out + 1.0
@@ -566,8 +718,7 @@ class ExpertAgent(Agent):
         i_x = int(np.clip(s_out + 6.0, 0, self.P - 1))
         p_x, f_x = path[i_x], self.fwd[i_x]
         exit_lane = w.road.network.get_closest_lane_index(p_x)
-        for i in cand:
-            a = acts["obj"][i]
+        for a in cand:
             op = self._predict_actor(w, a, t)  # Shape: (T, 2)
             route = [tuple(x)[:2] for x in (getattr(a, "route", None) or [])]
             if exit_lane[:2] in route:
@@ -575,7 +726,7 @@ class ExpertAgent(Agent):
                 # the ego gets there, must keep a time gap without hard braking.
                 k = min(int(round(t_x / dt)), len(t) - 1)
                 d = float(np.dot(p_x - op[k], f_x))
-                vf = acts["v"][i]
+                vf = max(float(a.speed), 0.0)
                 if d > -3.0:
                     if d - EGO_L < vf * 1.2 + 4.0:
                         return False
@@ -651,6 +802,8 @@ class ExpertAgent(Agent):
             x_v = float(np.dot(a.position, f)) + acts["v"][i] * t_m
             x_e = float(np.dot(p_merge, f))
             vv = acts["v"][i]
+            if x_v >= x_e and float(np.dot(a.position - w.ego.position, f)) < EGO_L:
+                return False  # not ahead now, ahead by then: it passes the ego mid-change
             if x_v >= x_e:
                 gap = x_v - x_e - (a.LENGTH + EGO_L) / 2
                 if gap < cfg.lane_change_leader_gap + max(0.0, v_m - vv) * 1.5:
@@ -701,6 +854,17 @@ class ExpertAgent(Agent):
                         return
                 elif s_e > b.s_a - 3.0:
                     b.state = "deferred"
+                if b.state == "wait" and s_e > b.s_early + 2.0 and s_e < b.s_a - 3.0:
+                    # Early: where the target lane already runs beside the old one.
+                    ramp = max(cfg.lane_change_ramp_min, cfg.lane_change_ramp_time * v)
+                    t_m, v_m = self._merge_time(ramp + 2.0, v, v_nom)
+                    q = int(np.clip(s_e + ramp + 2, 0, self.P - 1))
+                    p_m = self.base[q] + b.D * self.right[q]
+                    if self._lane_safe(w, acts, b.lanes, p_m, t_m, v_m):
+                        b.state = "released"
+                        b.s_go = s_e + 1.0
+                        b.ramp = ramp
+                    return
                 if b.state == "wait":
                     return
             if b.state == "deferred":
@@ -902,6 +1066,23 @@ class ExpertAgent(Agent):
                 if os.environ.get("EXPERT_DEBUG"):
                     print("blocked by", a.actor_id, d_end, va, t_o, t_ego, s_e)
                 break
+        # A flow may put a car at its lane's start at any time from its next spawn on.
+        for fl in w.flows if ok else ():
+            if not fl.t0 <= w.time + t_ego <= fl.t1:
+                continue
+            ln = w.layout.lane(fl.route[0])
+            p0 = ln.position(0.0, 0.0)
+            h0 = ln.heading_at(0.0)
+            if np.dot([np.cos(h0), np.sin(h0)], f_end) > -0.5:
+                continue
+            d_end = float(np.dot(p0 - p_end, f_end))
+            if d_end < 0:
+                continue
+            t_o = max(fl.next_t - w.time, 0.0) + d_end / max(fl.speed, 0.1)
+            margin = cfg.overtake_time_margin + cfg.overtake_time_margin_per_mps * fl.speed
+            if t_o < t_ego + margin:
+                ok = False
+                break
         if ok:
             if os.environ.get("EXPERT_DEBUG"):
                 print("commit two-way", s_e, s0, s1, zone_end, t_ego, [(acts['id'][i], float(np.dot(acts['pos'][i] - p_end, f_end)), acts['v'][i]) for i in range(acts['n']) if not acts['static'][i]])
@@ -912,11 +1093,16 @@ class ExpertAgent(Agent):
         sh = np.zeros(self.P)
         for b in self.bridges:
             if b.state in ("deferred", "released"):
+                # Offset from the old lane: the path's own (lin) against the planned one.
                 lin = b.D * np.clip((s - b.s_a) / max(b.s_b - b.s_a, 1.0), 0, 1)
-                rel = 1.0
                 if b.state == "released":
-                    rel = 1.0 - _ramp((s - b.s_go) / b.ramp)
-                sh -= lin * rel
+                    off = b.D * _ramp((s - b.s_go) / b.ramp)
+                else:
+                    # Waiting: lean towards the target lane (an indicator highway-env's traffic
+                    # understands: a car within lane width / 2 + 1 m of its lane is a leader).
+                    nudge = np.sign(b.D) * min(self.cfg.lane_change_nudge, abs(b.D))
+                    off = nudge * _ramp((s - b.s_a + 3.0) / self.cfg.lane_change_ramp_min)
+                sh += off - lin
         for x in self.shifts:
             up = _ramp((s - x.s0) / max(x.r_in, 1e-3))
             down = 1.0 if not np.isfinite(x.s1) else 1.0 - _ramp((s - x.s1) / max(x.r_out, 1e-3))

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+from highway_env.road.lane import CircularLane
 from highway_env.road.road import Road
 
 from eta_bench.sim import actors as ac
@@ -154,7 +155,8 @@ class Trigger:
 class _Road(Road):
     """highway-env's road, with U-turns hidden from the connected-lane neighbour search: on a
     two-way road "b"->"a" both follows and precedes "a"->"b", so every oncoming car would take
-    the cars in the other direction for its leader."""
+    the cars in the other direction for its leader. And a connected lane, or an arc, counts a
+    car only between its ends (an arc's local coordinates extrapolate the circle beyond them)."""
 
     def neighbour_vehicles(self, vehicle, lane_index=None):
         lane_index = lane_index or vehicle.lane_index
@@ -179,6 +181,10 @@ class _Road(Road):
             for ln, off in offsets:
                 s_v, lat_v = ln.local_coordinates(v.position)
                 if not ln.on_lane(v.position, s_v, lat_v, margin=1):
+                    continue
+                if (off != 0.0 or isinstance(ln, CircularLane)) and not 0.0 <= s_v <= ln.length:
+                    # Beyond the ends of a connected lane, or of an arc (whose local coordinates
+                    # extrapolate the circle): that car is on another lane, not this one.
                     continue
                 s_v += off
                 if s <= s_v and (s_front is None or s_v <= s_front):

@@ -99,3 +99,43 @@ def test_passes_an_obstacle(type_name):
     env, _ = _drive(type_name)
     assert env.monitor.termination.value == "reached"
     assert not _kinds(env), _kinds(env)
+
+
+def test_left_turn_waits_short_of_the_oncoming_lanes():
+    """Waiting to turn left, the ego stands where highway-env's oncoming traffic does not take it
+    for a leader (beyond lane width / 2 + 1 m of their lanes), so the flow it waits for goes on."""
+    from eta_bench.sim.roads import LANE_WIDTH
+
+    worst = []
+
+    def each(env, agent, obs):
+        if obs.speed < 0.1 and agent.plan_record().get("speed_cause") == "junction_yield":
+            jn = env.world.layout.junctions[0]
+            lanes = [env.world.layout.lane(jn.connectors[(3, m)]) for m in (0, 1, 2)]
+            worst.append(min(abs(ln.local_coordinates(env.world.ego.position)[1])
+                             for ln in lanes if 0 <= ln.local_coordinates(env.world.ego.position)[0] <= ln.length))
+
+    env, _ = _drive("NonSignalizedJunctionLeftTurn", {"flow_gap": 3.3}, seed=3, each=each)
+    assert env.monitor.termination.value == "reached"
+    assert not _kinds(env)
+    assert worst and min(worst) > LANE_WIDTH / 2 + 1.0
+
+
+def test_lane_changes_through_dense_traffic():
+    env, _ = _drive("HighwayExit", {})
+    assert env.monitor.termination.value == "reached"
+    assert not _kinds(env)
+
+
+def test_planned_path_is_drivable():
+    """The path is smoothed to the car's turning radius and pursuit aims off a curve's inside, so
+    the car stays on the planned path through a tight right turn."""
+    err = []
+
+    def each(env, agent, obs):
+        path = agent.base + agent.shift[:, None] * agent.right
+        err.append(float(np.min(np.linalg.norm(path - env.world.ego.position, axis=1))))
+
+    env, _ = _drive("VanillaSignalizedTurnEncounterGreenLight", {"turn": "right"}, each=each)
+    assert env.monitor.termination.value == "reached"
+    assert np.percentile(err, 95) < 1.0

@@ -49,7 +49,7 @@ def _ego_route(w: World, turn: str, start: float = 10.0, speed: float = 0.0) -> 
     w.spawn_ego(speed=speed)
 
 
-HOLE = (8.0, 9.0)  # [s] (start, length) of the pause in the flows the ego must cross or join
+HOLE = (8.0, 14.0)  # [s] (start, length) of the pause in the flows the ego must cross or join
 
 
 def _flow(w: World, a: int, b: int, speed: float, gap: float, rng, prefill: bool = True,
