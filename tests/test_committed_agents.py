@@ -1,0 +1,23 @@
+"""A fresh checkout runs the committed learned agents: `eta-bench run --agent async --suite smoke`."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_async_runs_with_the_committed_checkpoint(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "eta_bench.cli", "run", "--agent", "async", "--suite",
+                          "smoke", "--routes", "0046", "--out", str(tmp_path / "a"), "--quiet"],
+                         cwd=ROOT, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    rec = json.loads((tmp_path / "a" / "results.json").read_text())["_checkpoint"]["records"][0]
+    assert rec["eta_bench"]["agent"] == "async"
+    assert rec["status"] != "Failed - Agent couldn't be set up", rec["eta_bench"]["detail"]
+    assert rec["status"] != "Failed - Agent crashed", rec["eta_bench"]["detail"]
+    lat = rec["eta_bench"]["latency"]
+    assert lat["engine"] != "sync" and lat["latency_ms_median"] > 0
+    assert rec["scores"]["score_route"] > 10.0  # it drives along its route
