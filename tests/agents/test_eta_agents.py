@@ -50,7 +50,14 @@ def test_async_critical_path_never_calls_the_large_encoder():
     try:
         for obs in eta.synthetic_observations(30):
             agent.act(obs)
-            time.sleep(0.002)
+            # Pace the stream by the worker (a loaded machine may encode slower than 20 Hz),
+            # so that the frame of t - 0.5 s is cached when tick t comes.
+            key, deadline = int(round(obs.time * 1000)), time.monotonic() + 10.0
+            while time.monotonic() < deadline:
+                with agent.engine._cv:
+                    if agent.engine._cache and max(agent.engine._cache) >= key:
+                        break
+                time.sleep(0.002)
         assert len(agent.large.calls) > 0  # the worker did encode
         assert _main_thread_calls(agent) == 0
         assert agent.last_feature_key == 29 * 50 - 500  # the frame of t - 0.5 s
