@@ -52,7 +52,13 @@ def reproduce(cfg: ReproduceConfig) -> Path:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     _stage(out, "collect", lambda: collect(cfg.train_suite, cfg.data, workers=cfg.workers, resume=True))
+    enc = Path(cfg.agents_dir) / "encoder_pretrained.pt"
+    if cfg.retrain or not enc.exists():
+        _stage(out, "train-encoder", lambda: train("encoder", cfg.data, epochs=cfg.epochs,
+                                                   device=cfg.device, out_dir=cfg.agents_dir))
     for v in VARIANTS:
+        if v == "gt-forecast-test":
+            continue  # the async checkpoint, tested with true features
         ckpt = Path(cfg.agents_dir) / f"{v}.pt"
         if ckpt.exists() and not cfg.retrain:
             continue
