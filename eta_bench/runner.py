@@ -353,15 +353,16 @@ def iter_local(tasks: list[tuple[RouteSpec, int, str | None]], cfg: RunConfig, a
                     yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED, why)
     finally:
         for s in slots:
-            _stop(s)
+            stop_worker(s)
 
 
 def _replace(ctx, s: _Slot, cfg: RunConfig) -> _Slot:
-    _stop(s, kill=True)
+    stop_worker(s, kill=True)
     return _start_worker(ctx, cfg.agent, cfg.latency)
 
 
-def _stop(s: _Slot, kill: bool = False) -> None:
+def stop_worker(s, kill: bool = False) -> None:
+    """Stop a worker slot (anything with .proc and .conn): ask it to finish, else kill it."""
     try:
         if not kill and s.proc.is_alive():
             s.conn.send(None)

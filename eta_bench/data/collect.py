@@ -303,16 +303,7 @@ def _iter_workers(routes: list[RouteSpec], agent: str, out: Path, cam: CameraCon
         b.close()
         return _Slot(p, a)
 
-    def stop(s: _Slot, kill: bool = False) -> None:
-        try:
-            if not kill and s.proc.is_alive():
-                s.conn.send(None)
-                s.proc.join(timeout=5)
-        except (OSError, BrokenPipeError):
-            pass
-        if s.proc.is_alive():
-            s.proc.kill()
-            s.proc.join(timeout=5)
+    from eta_bench.runner import stop_worker as stop
 
     queue = list(routes)
     slots = [start() for _ in range(min(workers, len(queue)))]
