@@ -175,11 +175,25 @@ def cmd_bench(a) -> int:
     elif a.what == "agents":
         from eta_bench.agents.eta import bench_agents
 
-        res = bench_agents(ticks=a.ticks or 100)
+        if a.hz < 0:
+            raise UsageError(f"--hz must be >= 0, got {a.hz}")
+        names = a.agents.split(",") if a.agents else None
+        if names:
+            from eta_bench.agents.eta import VARIANTS
+
+            bad = [n for n in names if n not in VARIANTS]
+            if bad:
+                raise UsageError(f"--agents: unknown variant '{bad[0]}' (one of {', '.join(VARIANTS)})")
+        res = bench_agents(ticks=a.ticks or 100, agents=names, hz=a.hz or None)
     else:
         raise UsageError(f"unknown benchmark '{a.what}'")
     if a.json:
         print(json.dumps(res, indent=2))
+    elif isinstance(res, list):
+        cols = ("agent", "latency_ms_median", "latency_ms_p95", "cpu_ms_median", "large_encoder_frames_per_s")
+        print("  ".join(f"{c:>26}" for c in cols))
+        for r in res:
+            print("  ".join(f"{r[c]:>26.2f}" if isinstance(r[c], float) else f"{str(r[c]):>26}" for c in cols))
     else:
         for k, v in res.items():
             print(f"{k:>28}: {v}")
@@ -208,7 +222,7 @@ def cmd_reproduce(a) -> int:
     from eta_bench.reproduce import ReproduceConfig, reproduce
 
     path = reproduce(ReproduceConfig(out=a.out, data=a.data, workers=a.workers, seeds=a.seeds,
-                                     device=a.device, retrain=a.retrain))
+                                     device=a.device, retrain=a.retrain, routes_per_type=a.routes_per_type))
     print(f"leaderboards: {path}")
     return 0
 
@@ -293,12 +307,17 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--seeds", type=int, default=3)
     rp.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     rp.add_argument("--retrain", action="store_true", help="train even where a checkpoint exists")
+    rp.add_argument("--routes-per-type", type=int, default=6,
+                    help="demonstrations from the train routes with index < N per type (0: all 25)")
     rp.set_defaults(fn=cmd_reproduce)
 
     b = sub.add_parser("bench", help="speed benchmarks that print figures")
     b.add_argument("what", choices=("sim", "agents"))
     b.add_argument("--json", action="store_true")
     b.add_argument("--ticks", type=int, default=None, help="ticks per measurement")
+    b.add_argument("--hz", type=float, default=20.0,
+                   help="agents: frames per second fed to each agent (20: the camera's rate; 0: back to back)")
+    b.add_argument("--agents", default=None, help="agents: comma-separated variants (default: all)")
     b.set_defaults(fn=cmd_bench)
     return p
 

@@ -27,6 +27,17 @@ class ReproduceConfig:
     device: str = "cpu"
     agents_dir: str = "agents"  # where checkpoints go (committed ones are reused if present)
     retrain: bool = False
+    routes_per_type: int = 6  # demonstrations from the train routes with index < this (0: all 25 per type)
+
+
+def train_routes(suite: str, per_type: int) -> list[str] | None:
+    """Route ids of `suite` with index < per_type (None: all): the committed checkpoints were
+    trained on the first 6 train routes of each of the 44 types (264 routes)."""
+    if per_type <= 0:
+        return None
+    from eta_bench.scenarios.suites import load_suite
+
+    return [r.route_id for r in load_suite(suite).routes if r.index < per_type]
 
 
 def _stage(out: Path, name: str, fn) -> None:
@@ -51,7 +62,8 @@ def reproduce(cfg: ReproduceConfig) -> Path:
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    _stage(out, "collect", lambda: collect(cfg.train_suite, cfg.data, workers=cfg.workers, resume=True))
+    _stage(out, "collect", lambda: collect(cfg.train_suite, cfg.data, workers=cfg.workers, resume=True,
+                                           routes=train_routes(cfg.train_suite, cfg.routes_per_type)))
     enc = Path(cfg.agents_dir) / "encoder_pretrained.pt"
     if cfg.retrain or not enc.exists():
         _stage(out, "train-encoder", lambda: train("encoder", cfg.data, epochs=cfg.epochs,
@@ -92,4 +104,9 @@ def reproduce(cfg: ReproduceConfig) -> Path:
         (tables / f"{name}.json").write_text(format_table(rows, "json"))
         plot_ds_vs_latency(rows, tables / f"{name}_ds_vs_latency.png")
     print((tables / "protocol.md").read_text())
+    stages = {m.stem.removesuffix(".done"): json.loads(m.read_text())["wall_s"]
+              for m in sorted((out / "stages").glob("*.done"))}
+    (tables / "stage_wall_s.json").write_text(json.dumps(stages, indent=1))
+    print(f"[reproduce] wall time of the stages: {sum(stages.values()) / 60:.1f} min "
+          f"(per stage: {tables / 'stage_wall_s.json'})")
     return tables

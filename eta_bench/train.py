@@ -3,8 +3,10 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import json
 import math
+import os
 import random
 import time
 from pathlib import Path
@@ -59,7 +61,18 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
 
     # --- data: the demonstrations, drawn by the bucket-weighted sampler -----------------------
     ds = open_dataset(data_dir)
-    weights = torch.as_tensor(sample_weights(ds, tc.sampler), dtype=torch.double)
+    probe = build_model(cfg) if cfg.kind == "eta" else None
+    store = None
+    if probe is not None and encoder_init is not None and frozen_encoders(cfg, probe) and is_folder(data_dir):
+        # Frozen f_small and f_large: their tokens come from the feature store (computed once per
+        # encoder and folder) and the samples carry no images.
+        enc_path = out / PRETRAINED if encoder_init == "auto" else Path(encoder_init)
+        store = FeatureStore.open_or_build(data_dir, enc_path, cfg.model.encoder, tc.feature_phases, progress)
+        ds = open_dataset(data_dir, images=False)
+    weights = sample_weights(ds, tc.sampler)
+    if store is not None:
+        weights = np.where(store.row_of >= 0, weights, 0.0)  # only the frames the store holds
+    weights = torch.as_tensor(weights, dtype=torch.double)
     n_samples = tc.samples_per_epoch or len(ds)
     gen = torch.Generator()
     gen.manual_seed(seed)
@@ -69,7 +82,7 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
         raise TrainError(f"{n_samples} samples per epoch is less than one batch of {tc.batch_size}")
 
     # --- model: both encoders from the ONE pre-trained large encoder --------------------------
-    model = build_model(cfg)
+    model = probe if probe is not None else build_model(cfg)
     if cfg.kind == "eta" and encoder_init is not None:
         enc_path = out / PRETRAINED if encoder_init == "auto" else Path(encoder_init)
         if not enc_path.is_file():
@@ -77,11 +90,19 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
                              f"`eta-bench train --agent encoder` (pretrain_encoder) first")
         model.init_encoders(load_encoder_state(enc_path, cfg.model.encoder))
     model.to(device).train()
-    large_fn = None
-    if cfg.kind == "eta" and model.large is not None and not tc.finetune_large:
-        model.large.requires_grad_(False).eval()  # frozen: its features are cached per frame
-        large_fn = FrozenFeatures(model, keep_patches=cfg.model.mask_on == "large",
-                                  max_bytes=int(tc.cache_gb * 1e9))
+    large_fn = small_fn = None
+    if store is not None:
+        for enc in (model.large, model.small):
+            if enc is not None:
+                enc.requires_grad_(False).eval()
+        large_fn, small_fn = store.reader("large"), store.reader("small")
+    else:
+        if cfg.kind == "eta" and model.small is not None and not tc.finetune_small:
+            model.small.requires_grad_(False).eval()
+        if cfg.kind == "eta" and model.large is not None and not tc.finetune_large:
+            model.large.requires_grad_(False).eval()  # frozen: its features are cached per frame
+            large_fn = FrozenFeatures(model, keep_patches=cfg.model.mask_on == "large",
+                                      max_bytes=int(tc.cache_gb * 1e9))
 
     # --- optimiser: AdamW, encoders at lr_encoder, heads at lr; warm-up + cosine (restarts) ---
     enc_ids = {id(p) for name in ("large", "small") if getattr(model, name, None) is not None
@@ -106,7 +127,7 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
         for batch in loader:
             batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
             losses = model.losses(batch, forecast_weight=cfg.loss.forecast, mask_weight=cfg.loss.mask,
-                                  large_fn=large_fn)
+                                  large_fn=large_fn, small_fn=small_fn)
             opt.zero_grad(set_to_none=True)
             losses["loss"].backward()
             torch.nn.utils.clip_grad_norm_(trainable, tc.grad_clip)
@@ -130,7 +151,9 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     model.to("cpu").eval()
     extra = {"steps": step, "epochs_done": step / steps_per_epoch, "seed": seed, "device": device,
              "stopped_by_time_cap": stopped, "minutes": (time.perf_counter() - t0) / 60.0,
-             "samples": len(ds), "large_cached_frames": len(large_fn.cache) if large_fn else None}
+             "samples": len(ds),
+             "large_cached_frames": len(large_fn.cache) if isinstance(large_fn, FrozenFeatures) else None,
+             "feature_store": store.describe() if store is not None else None}
     if cfg.kind == "encoder":
         save_encoder(ckpt_path, model.large, cfg.model.encoder, extra)
     else:
@@ -198,14 +221,128 @@ def lr_factor(step: int, warmup: int, cycle: int, floor: float) -> float:
     return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * s / max(cycle - warmup, 1)))
 
 
-def open_dataset(data_dir) -> Dataset:
+def is_folder(data_dir) -> bool:
+    return not isinstance(data_dir, Dataset) and data_dir is not None and Path(data_dir).is_dir()
+
+
+def open_dataset(data_dir, images: bool = True) -> Dataset:
     if isinstance(data_dir, Dataset):
         return data_dir
-    if data_dir is None or not Path(data_dir).is_dir():
+    if not is_folder(data_dir):
         raise TrainError(f"no demonstration folder {data_dir} (collect one with eta_bench.data.collect)")
     from eta_bench.data.dataset import DemoDataset
 
-    return DemoDataset(data_dir)
+    return DemoDataset(data_dir, images=images)
+
+
+def frozen_encoders(cfg: AgentConfig, model) -> bool:
+    """True when no encoder of this variant trains (then their tokens can come from a store)."""
+    tc = cfg.train
+    return (model.large is None or not tc.finetune_large) and (model.small is None or not tc.finetune_small)
+
+
+class FeatureStore:
+    """The frozen pre-trained encoder's patch tokens of selected frames of a demonstration folder:
+    f_small's (its first third) and f_large's, from one pass per frame, fp16, in a memory map that
+    all training processes share through the page cache.
+
+    Files: <data>/features/<encoder sha256[:12]>-p<phases>.f16 (Shape: (frames, 2, tokens, dim);
+    [:, 0] small, [:, 1] large) and .json (the frames, the encoder and the data they belong to),
+    written last, so a half-built store is never read. Frames kept: offset % past_frames < phases
+    within each route, so the past frame (t - 0.5 s) of every kept frame is kept too.
+    """
+
+    def __init__(self, meta_path: Path, n_rows: int):
+        self.meta_path = meta_path
+        self.meta = json.loads(meta_path.read_text())
+        shape = tuple(self.meta["shape"])
+        self.data = np.memmap(meta_path.with_suffix(".f16"), dtype=np.float16, mode="r", shape=shape)
+        self.row_of = np.full(n_rows, -1, dtype=np.int64)
+        self.row_of[np.asarray(self.meta["indices"], dtype=np.int64)] = np.arange(shape[0])
+
+    @staticmethod
+    def select(ds, phases: int) -> np.ndarray:
+        period = max(int(ds.past_frames), 1)
+        return np.array([i for i, r in enumerate(ds.rows) if int(r["offset"]) % period < phases], dtype=np.int64)
+
+    @staticmethod
+    def data_digest(ds, indices: np.ndarray) -> str:
+        h = hashlib.sha256()
+        for i in indices:
+            r = ds.rows[int(i)]
+            h.update(f"{r['route']}:{r['offset']}:{r['crc32']};".encode())
+        return h.hexdigest()
+
+    @classmethod
+    def open_or_build(cls, data_dir, enc_path: Path, enc_cfg, phases: int, progress: bool = True) -> "FeatureStore":
+        from eta_bench.agents.eta import encoder_digest
+        from eta_bench.agents.models import ViT
+        from eta_bench.data.dataset import DemoDataset
+
+        state = load_encoder_state(enc_path, enc_cfg)
+        enc_sha = encoder_digest({k: v.half() for k, v in state.items()})
+        ds = DemoDataset(data_dir)
+        indices = cls.select(ds, phases)
+        if not len(indices):
+            raise TrainError(f"{data_dir}: no frames for the feature store (phases={phases})")
+        digest = cls.data_digest(ds, indices)
+        folder = Path(data_dir) / "features"
+        meta_path = folder / f"{enc_sha[:12]}-p{phases}.json"
+        if meta_path.is_file():
+            meta = json.loads(meta_path.read_text())
+            if meta.get("encoder_sha256") == enc_sha and meta.get("data_sha256") == digest:
+                return cls(meta_path, len(ds))
+        folder.mkdir(parents=True, exist_ok=True)
+        vit = ViT(enc_cfg)
+        vit.load_state_dict(state)
+        vit.eval()
+        n_tok = enc_cfg.grid[0] * enc_cfg.grid[1]
+        shape = (len(indices), 2, n_tok, enc_cfg.dim)
+        tmp = meta_path.with_name(f".{meta_path.stem}.{os.getpid()}.f16")
+        mm = np.memmap(tmp, dtype=np.float16, mode="w+", shape=shape)
+        from tqdm import tqdm
+
+        batch = 32
+        try:
+            with torch.inference_mode():
+                for s in tqdm(range(0, len(indices), batch), desc="feature store", disable=not progress, unit="batch"):
+                    idx = indices[s:s + batch]
+                    imgs = torch.stack([ds[int(i)]["image"] for i in idx])
+                    small, large = vit.forward_prefix(imgs, enc_cfg.small_depth)
+                    mm[s:s + len(idx), 0] = small.half().numpy()
+                    mm[s:s + len(idx), 1] = large.half().numpy()
+            mm.flush()
+            del mm
+            os.replace(tmp, meta_path.with_suffix(".f16"))
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+        meta = {"encoder": str(enc_path), "encoder_sha256": enc_sha, "data": str(data_dir), "data_sha256": digest,
+                "phases": phases, "past_frames": ds.past_frames, "shape": list(shape),
+                "small_depth": enc_cfg.small_depth, "indices": indices.tolist()}
+        tmp_meta = meta_path.with_name(f".{meta_path.name}.{os.getpid()}.tmp")
+        tmp_meta.write_text(json.dumps(meta))
+        os.replace(tmp_meta, meta_path)
+        return cls(meta_path, len(ds))
+
+    def reader(self, which: str):
+        """-> fn(images, batch, image_key) -> float32 patch tokens (B, tokens, dim) of `which`."""
+        j = {"small": 0, "large": 1}[which]
+
+        def read(_images, batch: dict, image_key: str) -> torch.Tensor:
+            idx = torch.as_tensor(batch["index" if image_key == "image" else "index_past"]).numpy()
+            rows = self.row_of[idx]
+            if (rows < 0).any():
+                raise TrainError(f"sample {int(idx[rows < 0][0])} is not in the feature store {self.meta_path}")
+            order = np.argsort(rows)
+            got = np.empty((len(rows),) + self.data.shape[2:], dtype=np.float16)
+            got[order] = self.data[rows[order], j]
+            return torch.from_numpy(got).float()
+
+        return read
+
+    def describe(self) -> dict:
+        return {"file": str(self.meta_path), "frames": int(self.data.shape[0]), "phases": self.meta["phases"]}
 
 
 def sample_weights(ds: Dataset, mode: str = "balanced") -> np.ndarray:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -121,3 +122,51 @@ def test_frozen_large_stays_pretrained_and_its_cache_matches(pretrained, tmp_pat
         first, again = cache(batch["image"], batch, "image"), cache(batch["image"], batch, "image")
     assert len(cache.cache) == 4 and torch.equal(first, again)
     assert torch.allclose(first, direct, atol=1e-2)
+
+
+@pytest.fixture(scope="module")
+def demo_folder(tmp_path_factory):
+    from eta_bench.data.collect import collect
+
+    out = tmp_path_factory.mktemp("demo") / "d"
+    collect("smoke", str(out), agent="cruise", routes=["0046"], progress=False)
+    return out
+
+
+def test_feature_store_holds_the_frozen_encoders_tokens_and_is_reused(demo_folder, tmp_path):
+    from eta_bench.agents.models import ViT
+    from eta_bench.data.dataset import DemoDataset
+    from eta_bench.train import FeatureStore
+
+    cfg = _cfg("async", epochs=1, samples_per_epoch=16)
+    enc = pretrain_encoder(demo_folder, out_dir=tmp_path, progress=False, config=_cfg("encoder", samples_per_epoch=8))
+    store = FeatureStore.open_or_build(demo_folder, enc, cfg.model.encoder, phases=2, progress=False)
+    ds = DemoDataset(demo_folder)
+    kept = np.flatnonzero(store.row_of >= 0)
+    assert 0 < len(kept) < len(ds)
+    assert all(ds[int(i)]["index_past"] in set(kept.tolist()) for i in kept)  # pasts are kept too
+    vit = ViT(cfg.model.encoder)
+    vit.load_state_dict(eta.load_encoder_state(enc, cfg.model.encoder))
+    small_vit = vit.truncated(cfg.model.encoder.small_depth).eval()
+    idx = kept[[0, len(kept) // 2, -1]]
+    batch = torch.utils.data.default_collate([ds[int(i)] for i in idx])
+    with torch.no_grad():
+        large, small = vit.eval()(batch["image"]), small_vit(batch["image"])
+    assert torch.allclose(store.reader("large")(None, batch, "image"), large, atol=2e-2)
+    assert torch.allclose(store.reader("small")(None, batch, "image"), small, atol=2e-2)
+    assert not torch.allclose(large, small, atol=2e-2)
+    data_file = store.meta_path.with_suffix(".f16")
+    before = data_file.stat().st_mtime_ns
+    again = FeatureStore.open_or_build(demo_folder, enc, cfg.model.encoder, phases=2, progress=False)
+    assert data_file.stat().st_mtime_ns == before and again.meta_path == store.meta_path
+
+    # a variant trained on the store: both encoders stay the pre-trained one, only heads train
+    ckpt = train("async", demo_folder, out_dir=tmp_path, progress=False, config=cfg)
+    run = json.loads((tmp_path / "async.config.json").read_text())["run"]
+    assert run["feature_store"]["frames"] == len(kept)
+    raw = torch.load(ckpt, weights_only=True)
+    pre = torch.load(enc, weights_only=True)["state_dict"]
+    assert {k.split(".", 1)[0] for k in raw["encoder_ref"]["keys"]} == {"large", "small"}
+    assert not any(k.startswith(("large.", "small.")) for k in raw["state_dict"])  # all by reference
+    full = eta.checkpoint_state(ckpt)
+    assert all(torch.equal(full[f"large.{k}"], v) for k, v in pre.items())

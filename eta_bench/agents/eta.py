@@ -90,15 +90,18 @@ class TrainConfig:
     cycle_epochs: int = 0
     min_lr_ratio: float = 0.05  # cosine floor, relative to the peak lr
     grad_clip: float = 1.0
-    finetune_large: bool = False  # False: f_large stays as pre-trained (frozen, its features
-    #   cached per frame), which is what fits the 2-core CPU budget; the small encoder, forecaster,
-    #   action model and mask head train. True: the paper's full fine-tuning (a GPU's job).
-    cache_gb: float = 4.0  # [GB] cap of the frozen f_large feature cache
+    finetune_large: bool = False  # False: f_large stays as pre-trained (frozen). True: the
+    #   paper's full fine-tuning (a GPU's job).
+    finetune_small: bool = False  # False: f_small stays the pre-trained encoder's first third.
+    #   With both frozen (what fits the 2-core CPU budget) every variant trains only the parts the
+    #   paper adds (forecaster, action model, mask head), on tokens from the feature store.
+    feature_phases: int = 2  # frames kept in the feature store: offset % past_frames < this
+    cache_gb: float = 4.0  # [GB] cap of the frozen f_large feature cache (finetune_small runs)
     max_minutes: float = 45.0  # [min] wall-clock cap of one training run (0: none)
     sampler: str = "balanced"  # bucket weighting (eta_bench.data.buckets.frame_weights): balanced | max
 
     def __post_init__(self):
-        for f in ("epochs", "batch_size"):
+        for f in ("epochs", "batch_size", "feature_phases"):
             if getattr(self, f) < 1:
                 raise ValueError(f"train.{f} must be >= 1, got {getattr(self, f)}")
         if self.sampler not in ("balanced", "max"):
@@ -142,6 +145,8 @@ class RuntimeConfig:
     large_nice: int = 10  # niceness of the worker thread (Linux): under CPU contention the
     #                       critical path keeps its core and the worker falls behind instead
     delta: float = 0.5  # [s] age of the frame f_large sees in the async variants
+    wait_for_past: bool = True  # wait (off the latency clock) for f_large(t - delta) when the
+    #   simulator outruns the worker; False: use the newest encoded older frame (stale_ticks)
 
 
 @dataclass(frozen=True)
@@ -283,7 +288,7 @@ def save_checkpoint(path: str | Path, model: nn.Module, cfg: AgentConfig, extra:
     return path
 
 
-_LARGE = "large."  # the model's keys of f_large: "large." + the pre-trained encoder's keys
+_SHARED = ("large.", "small.")  # encoders that may hold the pre-trained tensors (small: its first third)
 
 
 def encoder_digest(state_dict: dict) -> str:
@@ -317,13 +322,13 @@ def _compact(ck: dict, enc: Path, path: Path) -> dict:
     """ck (self-contained, fp16) without the f_large tensors that the encoder file holds bit for bit."""
     sd = ck["state_dict"]
     pre = _read_encoder(path, enc)
-    keys = [k for k in sd if k.startswith(_LARGE) and k[len(_LARGE):] in pre
-            and _same_bits(sd[k], pre[k[len(_LARGE):]])]
+    keys = [k for k in sd if k.startswith(_SHARED) and k.split(".", 1)[1] in pre
+            and _same_bits(sd[k], pre[k.split(".", 1)[1]])]
     if not keys:
         return ck
     drop = set(keys)
     return {**ck, "format": CHECKPOINT_FORMAT,
-            "encoder_ref": {"file": enc.name, "sha256": encoder_digest(pre), "prefix": _LARGE, "keys": keys},
+            "encoder_ref": {"file": enc.name, "sha256": encoder_digest(pre), "keys": keys},
             "state_dict": {k: v for k, v in sd.items() if k not in drop}}
 
 
@@ -341,9 +346,8 @@ def _full_state(path: Path, ck: dict) -> dict:
                               f"(sha256 {ref['sha256'][:12]} recorded, {got[:12]} found): restore that "
                               f"{ref['file']} or retrain {path.stem}")
     sd = dict(ck["state_dict"])
-    n = len(ref["prefix"])
-    for k in ref["keys"]:
-        sd[k] = pre[k[n:]]
+    for k in ref["keys"]:  # "large.<key>" / "small.<key>" -> the encoder's <key>
+        sd[k] = pre[k.split(".", 1)[1]]
     return sd
 
 
@@ -378,7 +382,7 @@ def compact_checkpoint(path: str | Path) -> dict:
         return {**row, "status": "already compact"}
     if ck.get("name") == "encoder" or "encoder" in ck["architecture"]:
         return {**row, "status": "not a variant"}
-    if not any(k.startswith(_LARGE) for k in ck["state_dict"]):
+    if not any(k.startswith(_SHARED) for k in ck["state_dict"]):
         return {**row, "status": "nothing shared"}
     enc = path.parent / PRETRAINED
     if not enc.is_file():
@@ -618,6 +622,16 @@ class LargeEncoderEngine:
             if not self._cv.wait_for(lambda: bool(self._cache) or self._stop, timeout):
                 raise RuntimeError(f"f_large worker produced nothing in {timeout:.0f} s")
 
+    def wait_key(self, key: int, timeout: float = 60.0) -> bool:
+        """Block until the frame `key` (submitted earlier) is encoded; False if it already was."""
+        with self._cv:
+            self._want = max(self._want, key)
+            if key in self._cache:
+                return False
+            if not self._cv.wait_for(lambda: key in self._cache or self._stop, timeout):
+                raise RuntimeError(f"f_large worker did not encode frame {key} ms in {timeout:.0f} s")
+            return True
+
     def close(self) -> None:
         with self._cv:
             self._stop = True
@@ -756,12 +770,17 @@ class EtaAgent(LearnedAgent):
         self._history: dict[int, tuple] = {}  # frame key [ms] -> (residuals, speed, target points)
         self.stale_ticks = 0
         self.waited_ms = 0.0
+        self.waited_ticks = 0  # ticks that waited for f_large(t - delta) (left out of the latency)
+        self._first_key: int | None = None  # [ms] the route's first frame
         self.last_feature_key: int | None = None  # [ms] frame time of the f_large features used
 
     def reset(self, route=None) -> None:
         super().reset(route)
         self._history.clear()
         self.stale_ticks = 0
+        self.waited_ticks = 0
+        self.waited_ms = 0.0
+        self._first_key = None
         if self.engine is not None:
             self.engine.reset()
 
@@ -782,6 +801,8 @@ class EtaAgent(LearnedAgent):
     def info(self) -> dict:
         d = super().info()
         d["stale_ticks"] = self.stale_ticks
+        d["waited_ticks"] = self.waited_ticks
+        d["waited_ms_total"] = self.waited_ms
         if self.engine is not None:
             bs = self.engine.batch_sizes
             d["large_batch_mean"] = float(np.mean(bs)) if bs else None
@@ -800,12 +821,22 @@ class EtaAgent(LearnedAgent):
         visual = []
         if self.engine is not None:
             self.engine.submit(key, img)
+            if self._first_key is None:
+                self._first_key = key
             want = key - int(round(cfg.runtime.delta * 1000.0))
+            if cfg.runtime.wait_for_past:
+                # The frame of t - delta was submitted delta ago in simulated time; the simulator
+                # runs faster than real time, so the worker may not have finished it yet, though in
+                # real time it would have (it takes far less than delta). Wait, off the clock.
+                tw = time.perf_counter()
+                if self.engine.wait_key(max(want, self._first_key)):
+                    self.waited_ticks += 1
+                waited = time.perf_counter() - tw
             got = self.engine.lookup(want)
             if got is None:
                 tw = time.perf_counter()
                 self.engine.wait_any()
-                waited = time.perf_counter() - tw
+                waited += time.perf_counter() - tw
                 got = self.engine.lookup(want)
             k, past = got
             self.last_feature_key = k

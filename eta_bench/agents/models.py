@@ -158,6 +158,17 @@ class ViT(nn.Module):
             x = blk(x)
         return self.norm(x)
 
+    def forward_prefix(self, images: torch.Tensor, n_prefix: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """One pass -> (tokens of the first n_prefix blocks, tokens of all blocks), both through the
+        final norm: what truncated(n_prefix) and this encoder return, computed together."""
+        x = self.patch_embed(normalize_images(images)).flatten(2).transpose(1, 2) + self.pos_embed
+        early = self.norm(x) if n_prefix == 0 else None
+        for i, blk in enumerate(self.blocks):
+            x = blk(x)
+            if i + 1 == n_prefix:
+                early = self.norm(x)
+        return early, self.norm(x)
+
     def truncated(self, n_blocks: int) -> "ViT":
         """A copy made of the first n_blocks blocks (and the stem and final norm)."""
         small = ViT(self.cfg, depth=n_blocks)
@@ -336,15 +347,15 @@ class EtaModel(nn.Module):
         return self.pool(tokens) if tokens.shape[1] == self.grid[0] * self.grid[1] else tokens
 
     def losses(self, batch: dict, forecast_weight: float = 0.5, mask_weight: float = 1 / 16,
-               features: str | None = None, large_fn=None) -> dict[str, torch.Tensor]:
+               features: str | None = None, large_fn=None, small_fn=None) -> dict[str, torch.Tensor]:
         """Weighted losses of one batch; "loss" is their sum. `features` overrides the config's
         (the test-time swap of variant F). large_fn(images, batch, which) -> tokens replaces
         f_large (a frozen encoder's feature cache; which is "image" or "image_past"); it may
-        return patch tokens or pooled ones."""
+        return patch tokens or pooled ones. small_fn does the same for f_small (patch tokens)."""
         feats = features or self.cfg.features
 
         def large(which):
-            img = batch[which]
+            img = batch.get(which)
             return self.encode_large(img) if large_fn is None else large_fn(img, batch, which)
 
         out: dict[str, torch.Tensor] = {}
@@ -364,8 +375,9 @@ class EtaModel(nn.Module):
                     target = self.pool_any(large("image"))
                 out["forecast"] = forecast_weight * F.l1_loss(fc, target)
         if feats in ("small", "async", "gt"):
-            tokens["small"] = self.encode_small(batch["image"])
-            visual.append(self.pool(tokens["small"]))
+            tokens["small"] = (self.encode_small(batch["image"]) if small_fn is None
+                               else small_fn(batch.get("image"), batch, "image"))
+            visual.append(self.pool_any(tokens["small"]))
         res, q = self.decode(visual, batch["speed"], batch["target_points"])
         target_res = action_to_residuals(batch["waypoints"].float(), batch["path"].float())
         out["waypoints"] = F.l1_loss(res[:, :N_WAYPOINTS], target_res[:, :N_WAYPOINTS])

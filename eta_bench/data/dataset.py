@@ -29,7 +29,7 @@ SAMPLE_KEYS = (
     "buckets",  # bool (len(BUCKET_NAMES),)
     "route",  # str
     "tick", "tick_past",  # int 20 Hz ticks of the two frames
-    "index",  # int, this sample's index
+    "index", "index_past",  # int, the indices of the samples of frame t and of frame t - 0.5 s
 )
 
 
@@ -42,7 +42,7 @@ class DemoDataset(Dataset):
     """
 
     def __init__(self, folder: str | Path, past_frames: int | None = None, cache_shards: int = 64,
-                 verify_frames: bool = True):
+                 verify_frames: bool = True, images: bool = True):
         self.folder = Path(folder)
         self.info = sh.read_info(self.folder)
         if self.info.get("buckets") != list(BUCKET_NAMES):
@@ -55,6 +55,7 @@ class DemoDataset(Dataset):
         self.past_frames = int(self.info.get("past_frames", 5) if past_frames is None else past_frames)
         self.cache_shards = max(1, int(cache_shards))
         self.verify_frames = verify_frames
+        self.images = images  # False: samples without "image"/"image_past" (features come from a cache)
         self._cache: OrderedDict[str, dict] = OrderedDict()
         # Shape: (N, B)
         self.bucket_flags = np.stack([bk.from_bitmask(r["buckets"]) for r in rows])
@@ -97,9 +98,11 @@ class DemoDataset(Dataset):
         where = str(self.folder / row["shard"])
         past_crc = self.rows[i - (k - kp)]["crc32"] if self.verify_frames else None
         f32 = lambda a: torch.from_numpy(np.asarray(a, dtype=np.float32))  # noqa: E731
-        return {
+        sample = {
             "image": self._image(d, k, row["crc32"] if self.verify_frames else None, where),
             "image_past": self._image(d, kp, past_crc, where),
+        } if self.images else {}
+        return sample | {
             "speed": f32(d["speed"][k]), "speed_past": f32(d["speed"][kp]),
             "target_points": f32(d["target_points"][k]), "target_points_past": f32(d["target_points"][kp]),
             "command": torch.tensor(int(d["command"][k])), "command_past": torch.tensor(int(d["command"][kp])),
@@ -108,7 +111,7 @@ class DemoDataset(Dataset):
             "mask": f32(d["mask"][k]),
             "buckets": torch.from_numpy(d["buckets"][k].astype(bool)),
             "route": row["route"], "tick": int(d["tick"][k]), "tick_past": int(d["tick"][kp]),
-            "index": i,
+            "index": i, "index_past": i - (k - kp),
         }
 
 
