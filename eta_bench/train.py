@@ -232,7 +232,7 @@ def open_dataset(data_dir, images: bool = True) -> Dataset:
         raise TrainError(f"no demonstration folder {data_dir} (collect one with eta_bench.data.collect)")
     from eta_bench.data.dataset import DemoDataset
 
-    return DemoDataset(data_dir, images=images)
+    return DemoDataset(data_dir, images=images, cache_shards=1_000_000)  # a few hundred MB: keep every shard
 
 
 def frozen_encoders(cfg: AgentConfig, model) -> bool:

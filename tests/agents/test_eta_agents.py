@@ -102,6 +102,40 @@ def test_waiting_frames_are_encoded_in_batches():
         agent.close()
 
 
+def test_async_uses_exactly_the_frame_of_half_a_second_ago_and_waits_off_the_clock():
+    # f_large (60 ms) is slower than the simulator feeds frames (back to back): the agent waits for
+    # the frame of t - 0.5 s instead of taking an older one, and the wait is not latency.
+    agent = _agent("async")
+    agent.large.module = _Slow(agent.large.module, 0.06)
+    agent.reset(None)
+    try:
+        used = []
+        for obs in eta.synthetic_observations(30):
+            agent.act(obs)
+            used.append((int(round(obs.time * 1000)), agent.last_feature_key))
+        assert all(k == max(t - 500, 0) for t, k in used)
+        info = agent.info()
+        assert info["stale_ticks"] == 0 and info["waited_ticks"] >= 2  # a wait may cover a batch
+        assert info["waited_ms_total"] > 100.0
+        assert info["latency_ms_median"] < 30.0  # the 60 ms encodes are not on the clock
+    finally:
+        agent.close()
+
+
+def test_without_waiting_a_slow_worker_gives_stale_features():
+    cfg = tiny(eta.load_config("async"))
+    cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, wait_for_past=False))
+    agent = make_agent("async", cfg, checkpoint=False)
+    agent.large.module = _Slow(agent.large.module, 0.06)
+    agent.reset(None)
+    try:
+        for obs in eta.synthetic_observations(30):
+            agent.act(obs)
+        assert agent.info()["stale_ticks"] > 0 and agent.info()["waited_ticks"] == 0
+    finally:
+        agent.close()
+
+
 def test_reset_starts_a_fresh_route():
     agent = _agent("async")
     try:
