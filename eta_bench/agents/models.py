@@ -384,9 +384,10 @@ class EtaModel(nn.Module):
         out["path"] = F.l1_loss(res[:, N_WAYPOINTS:], target_res[:, N_WAYPOINTS:])
         if self.mask_head is not None and mask_weight > 0 and self.cfg.mask_on in tokens:
             toks = tokens[self.cfg.mask_on]
-            mask = batch["mask"].float()[:, None]  # (B, 1, R, C)
-            if toks.shape[1] != mask.shape[-1] * mask.shape[-2]:  # pooled tokens: pool the mask (any point)
-                mask = F.max_pool2d(mask, 2)
+            mask = batch["mask"].float()[:, None]  # (B, 1, R, C) on the camera's mask grid
+            grid = self.grid if toks.shape[1] == self.grid[0] * self.grid[1] else self.pooled_grid
+            if tuple(mask.shape[-2:]) != grid:  # coarser tokens: a cell is 1 where any point lands
+                mask = F.adaptive_max_pool2d(mask, grid)
             logits = self.mask_head(toks, q)
             out["mask"] = mask_weight * F.binary_cross_entropy_with_logits(logits, mask.flatten(1))
         out["loss"] = sum(out.values())
