@@ -478,6 +478,12 @@ def run(cfg: RunConfig) -> RunSummary:
         raise RunError(f"{results_path} exists: pass --resume to continue that run, or choose another --out")
     resolved = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
     resolved["agent_name"] = agent_name
+    if results_path.exists():
+        from eta_bench.results import load_results
+
+        had = int((load_results(results_path).get("eta_bench") or {}).get("n_seeds") or 1)
+        if had > cfg.seeds:  # more seeds may be added to a run on resume, none taken away
+            raise RunError(f"{results_path} holds {had} seeds per route: resume it with --seeds >= {had}")
     try:
         rf = ResultsFile.open(results_path, suite=suite.name, n_routes=len(suite), n_seeds=cfg.seeds,
                               agent=agent_name, config=_run_identity(resolved), sensors=sensors,
@@ -518,8 +524,9 @@ def run(cfg: RunConfig) -> RunSummary:
 
 
 def _run_identity(resolved: dict) -> dict:
-    """What must match for --resume to continue a run (not workers, backend or progress)."""
-    keys = ("agent", "suite", "routes", "seeds", "latency", "comfort_mode")
+    """What must match for --resume to continue a run (not workers, backend or progress; seeds may
+    grow: the records are keyed by route and env seed, so a resume with more seeds adds the rest)."""
+    keys = ("agent", "suite", "routes", "latency", "comfort_mode")
     return {k: resolved[k] for k in keys}
 
 

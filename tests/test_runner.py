@@ -122,6 +122,23 @@ def test_sigkill_then_resume_gives_one_record_each_and_the_same_scores(tmp_path)
         assert not list(out.glob("*.tmp")) and not list(out.glob("**/*.tmp"))
 
 
+def test_resume_with_more_seeds_adds_the_missing_ones_only(tmp_path):
+    out = str(tmp_path / "r")
+    one = _cli("run", "--agent", "cruise", "--suite", "smoke", "--routes", "0046", "--quiet", "--out", out)
+    assert one.returncode == 0, one.stderr
+    first = _records_by_key(tmp_path / "r" / "results.json")
+    more = _cli("run", "--agent", "cruise", "--suite", "smoke", "--routes", "0046", "--quiet", "--out", out,
+                "--seeds", "3", "--resume")
+    assert more.returncode == 0, more.stderr
+    data = load_results(tmp_path / "r" / "results.json")
+    got = _records_by_key(tmp_path / "r" / "results.json")
+    assert len(got) == 3 and data["eta_bench"]["n_seeds"] == 3
+    assert all(_scores(got[k]) == _scores(v) for k, v in first.items())  # rep 0 kept as it was
+    fewer = _cli("run", "--agent", "cruise", "--suite", "smoke", "--routes", "0046", "--quiet", "--out", out,
+                 "--seeds", "2", "--resume")
+    assert fewer.returncode == 2 and "--seeds >= 3" in fewer.stderr and len(fewer.stderr.strip().splitlines()) == 1
+
+
 def test_latency_delays_controls_by_the_right_number_of_ticks():
     assert delay_ticks(50.0) == 1 and delay_ticks(102.0) == 3 and delay_ticks(120.0) == 3
     assert delay_ticks(0.0) == 0 and delay_ticks(49.0) == 1
