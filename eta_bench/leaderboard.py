@@ -181,7 +181,7 @@ def load_rows(paths, n_routes: int | None = None, comfort_mode: str = "b2d",
 
     Row: agent, suite, n_routes, seeds (count), seed_ids, driving_score, success_rate,
     efficiency, comfort (all in %, 0..100; efficiency may exceed 100), comfort_mode,
-    latency_ms, latency_mode, abilities {Merging, Overtaking, Emergency_Brake, Give_Way,
+    latency_ms, large_fps (f_large throughput), latency_mode, abilities {Merging, Overtaking, Emergency_Brake, Give_Way,
     Traffic_Signs, mean}, route_completion, infraction_penalty, std {same keys},
     missing_records (summed over seeds), missing_per_seed, source. Missing records are also
     warned about: they count as DS 0 and failures.
@@ -210,6 +210,7 @@ def load_rows(paths, n_routes: int | None = None, comfort_mode: str = "b2d",
             "comfort": agg["comfort"]["mean"],
             "comfort_mode": comfort_mode,
             "latency_ms": agg["latency_ms"]["mean"],
+            "large_fps": agg["large_fps"]["mean"],
             "latency_mode": (modes.pop() if len(modes) == 1 else "mixed") if modes else None,
             "abilities": {a: agg["abilities"][a]["mean"] for a in ABILITY_COLUMNS},
             # Plain success per ability (no Traffic_Signs junction credit), mean over seeds.
@@ -220,7 +221,7 @@ def load_rows(paths, n_routes: int | None = None, comfort_mode: str = "b2d",
             "infraction_penalty": agg["infraction_penalty"]["mean"],
             "std": {
                 **{k: agg[k]["std"] for k in ("driving_score", "success_rate", "efficiency",
-                                              "comfort", "latency_ms", "route_completion",
+                                              "comfort", "latency_ms", "large_fps", "route_completion",
                                               "infraction_penalty")},
                 "abilities": {a: agg["abilities"][a]["std"] for a in ABILITY_COLUMNS},
             },
@@ -306,7 +307,7 @@ def b2d_ability_scores(results_json,
 # --- tables ---------------------------------------------------------------------------------
 
 _MAIN = (("driving_score", "DS"), ("success_rate", "SR (%)"), ("efficiency", "Efficiency"),
-         ("comfort", "Comfort"), ("latency_ms", "Latency (ms)"))
+         ("comfort", "Comfort"), ("latency_ms", "Latency (ms)"), ("large_fps", "f_large (frames/s)"))
 _ABILITY_TITLES = {"Merging": "Merging", "Overtaking": "Overtaking",
                    "Emergency_Brake": "E. Brake", "Give_Way": "Give Way",
                    "Traffic_Signs": "T. Sign", "mean": "Mean"}

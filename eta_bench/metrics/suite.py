@@ -106,6 +106,11 @@ def _latency(record: Mapping) -> tuple[float | None, str | None]:
     return (None if ms is None else float(ms)), lat.get("mode")
 
 
+def _large_fps(record: Mapping) -> float | None:
+    fps = (_eta(record).get("latency") or {}).get("large_encoder_frames_per_s")
+    return None if fps is None else float(fps)
+
+
 # --- the suite aggregate --------------------------------------------------------------------
 
 
@@ -137,6 +142,9 @@ class SuiteScore:
     ability_counts: dict  # ability -> [credited, evaluated]
     latency_ms: float | None  # [ms] mean over routes reporting it
     latency_mode: str | None  # how it was measured; "mixed" if routes disagree
+    # [frames/s] f_large's throughput (the background worker of the async agents, inline in the
+    # others), mean over routes reporting it
+    large_fps: float | None = None
     # Ability -> % of its evaluated routes that succeeded, with no Traffic_Signs junction credit.
     ability_success: dict | None = None
 
@@ -216,6 +224,7 @@ def suite_scores(records: Sequence[Mapping], n_routes: int, comfort_mode: str = 
     lat = [_latency(r) for r in records]
     ms = [m for m, _ in lat if m is not None]
     modes = {mode for _, mode in lat if mode is not None}
+    fps = [f for f in (_large_fps(r) for r in records) if f is not None]
 
     return SuiteScore(
         n_routes=n_routes,
@@ -242,6 +251,7 @@ def suite_scores(records: Sequence[Mapping], n_routes: int, comfort_mode: str = 
         ability_counts=counts,
         latency_ms=sum(ms) / len(ms) if ms else None,
         latency_mode=(modes.pop() if len(modes) == 1 else "mixed") if modes else None,
+        large_fps=sum(fps) / len(fps) if fps else None,
         ability_success=ability_success,
     )
 
@@ -249,7 +259,7 @@ def suite_scores(records: Sequence[Mapping], n_routes: int, comfort_mode: str = 
 # --- several seeds --------------------------------------------------------------------------
 
 SEED_FIELDS = ("driving_score", "success_rate", "route_completion", "infraction_penalty",
-               "efficiency", "comfort", "latency_ms")
+               "efficiency", "comfort", "latency_ms", "large_fps")
 
 
 def mean_std(values: Sequence[float | None]) -> dict:
