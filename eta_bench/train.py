@@ -60,7 +60,7 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     torch.manual_seed(seed)
 
     # --- data: the demonstrations, drawn by the bucket-weighted sampler -----------------------
-    ds = open_dataset(data_dir)
+    ds = open_dataset(data_dir, images=cfg.kind != "mlp")  # the blind baseline reads no frames
     probe = build_model(cfg) if cfg.kind == "eta" else None
     store = None
     if probe is not None and encoder_init is not None and frozen_encoders(cfg, probe) and is_folder(data_dir):

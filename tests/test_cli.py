@@ -78,6 +78,17 @@ def test_bench_sim_prints_the_figures():
         assert figs[k] > 0
 
 
+def test_bench_agents_prints_the_figures_side_by_side():
+    res = cli("bench", "agents", "--json", "--ticks", "12", "--hz", "0", "--agents", "mlp,small-only")
+    assert res.returncode == 0, res.stderr
+    rows = json.loads(res.stdout)
+    assert [r["agent"] for r in rows] == ["mlp", "small-only"]
+    assert all(r["latency_ms_median"] > 0 for r in rows)
+    table = cli("bench", "agents", "--ticks", "12", "--hz", "0", "--agents", "mlp")
+    assert table.returncode == 0 and "latency_ms_median" in table.stdout and "mlp" in table.stdout
+    one_line_error(cli("bench", "agents", "--agents", "mlp,nosuch"), "unknown variant 'nosuch'")
+
+
 def test_unknown_agent(tmp_path):
     one_line_error(cli("run", "--agent", "nosuchagent", "--suite", "smoke", "--out", tmp_path / "x"),
                    "unknown agent 'nosuchagent'")
