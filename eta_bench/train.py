@@ -59,16 +59,22 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     np.random.seed(seed)
     torch.manual_seed(seed)
 
+    # --- the ONE pre-trained large encoder both encoders start from ---------------------------
+    model = build_model(cfg)
+    enc_path = None
+    if cfg.kind == "eta" and encoder_init is not None:
+        enc_path = out / PRETRAINED if encoder_init == "auto" else Path(encoder_init)
+        if not enc_path.is_file():
+            raise TrainError(f"pre-trained encoder {enc_path} not found: run "
+                             f"`eta-bench train --agent encoder` (pretrain_encoder) first")
+
     # --- data: the demonstrations, drawn by the bucket-weighted sampler -----------------------
-    ds = open_dataset(data_dir, images=cfg.kind != "mlp")  # the blind baseline reads no frames
-    probe = build_model(cfg) if cfg.kind == "eta" else None
     store = None
-    if probe is not None and encoder_init is not None and frozen_encoders(cfg, probe) and is_folder(data_dir):
+    if enc_path is not None and frozen_encoders(cfg, model) and is_folder(data_dir):
         # Frozen f_small and f_large: their tokens come from the feature store (computed once per
         # encoder and folder) and the samples carry no images.
-        enc_path = out / PRETRAINED if encoder_init == "auto" else Path(encoder_init)
         store = FeatureStore.open_or_build(data_dir, enc_path, cfg.model.encoder, tc.feature_phases, progress)
-        ds = open_dataset(data_dir, images=False)
+    ds = open_dataset(data_dir, images=store is None and cfg.kind != "mlp")  # mlp is blind
     weights = sample_weights(ds, tc.sampler)
     if store is not None:
         weights = np.where(store.row_of >= 0, weights, 0.0)  # only the frames the store holds
@@ -81,13 +87,8 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     if len(loader) == 0:
         raise TrainError(f"{n_samples} samples per epoch is less than one batch of {tc.batch_size}")
 
-    # --- model: both encoders from the ONE pre-trained large encoder --------------------------
-    model = probe if probe is not None else build_model(cfg)
-    if cfg.kind == "eta" and encoder_init is not None:
-        enc_path = out / PRETRAINED if encoder_init == "auto" else Path(encoder_init)
-        if not enc_path.is_file():
-            raise TrainError(f"pre-trained encoder {enc_path} not found: run "
-                             f"`eta-bench train --agent encoder` (pretrain_encoder) first")
+    # --- model ---------------------------------------------------------------------------------
+    if enc_path is not None:
         model.init_encoders(load_encoder_state(enc_path, cfg.model.encoder))
     model.to(device).train()
     large_fn = small_fn = None
@@ -159,7 +160,7 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     else:
         # Compact when f_large came from the encoder file beside the checkpoint: its unchanged
         # (frozen) tensors are stored as a reference to that file, the trained ones in full.
-        shared = enc_path if cfg.kind == "eta" and encoder_init is not None else None
+        shared = enc_path
         save_checkpoint(ckpt_path, model, cfg, extra, encoder=shared)
     with open(f"{stem}.config.json", "w") as f:
         json.dump({"config": cfg.to_dict(), "run": extra}, f, indent=1)
