@@ -158,10 +158,9 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     if cfg.kind == "encoder":
         save_encoder(ckpt_path, model.large, cfg.model.encoder, extra)
     else:
-        # Compact when f_large came from the encoder file beside the checkpoint: its unchanged
-        # (frozen) tensors are stored as a reference to that file, the trained ones in full.
-        shared = enc_path
-        save_checkpoint(ckpt_path, model, cfg, extra, encoder=shared)
+        # Compact when the encoders came from the encoder file beside the checkpoint: their
+        # unchanged (frozen) tensors are stored as a reference to that file, trained ones in full.
+        save_checkpoint(ckpt_path, model, cfg, extra, encoder=enc_path)
     with open(f"{stem}.config.json", "w") as f:
         json.dump({"config": cfg.to_dict(), "run": extra}, f, indent=1)
     write_loss_curves(rows, Path(f"{stem}.loss.csv"), Path(f"{stem}.loss.png"), title=cfg.name)

@@ -265,7 +265,7 @@ def save_checkpoint(path: str | Path, model: nn.Module, cfg: AgentConfig, extra:
                     encoder: str | Path | None = "auto") -> Path:
     """fp16 state dict + the architecture it belongs to, written atomically (temp + os.replace).
 
-    Compact format: the tensors of the large encoder ("large.*") that are bit-identical to those of
+    Compact format: the tensors of the encoders ("large.*", "small.*") that are bit-identical to those of
     the shared pre-trained encoder file are not stored; the checkpoint records a reference to that
     file instead (its name and encoder_digest), and load_checkpoint fills them from it, looked up
     beside the checkpoint. encoder: "auto" = <checkpoint dir>/encoder_pretrained.pt where it exists,
