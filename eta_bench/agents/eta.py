@@ -31,7 +31,7 @@ AGENTS_DIR = Path(__file__).resolve().parents[2] / "agents"  # configs and check
 PRETRAINED = "encoder_pretrained.pt"  # the one large encoder every variant starts from
 WARMUP_TICKS = 10  # ticks after reset left out of the latency figures
 WAYPOINT_DT = 0.5  # [s] between predicted waypoints
-CHECKPOINT_FORMAT = 2  # 2: compact (f_large by reference to encoder_pretrained.pt); 1: self-contained
+CHECKPOINT_FORMAT = 2  # 2: compact (frozen encoder tensors by reference to encoder_pretrained.pt); 1: self-contained
 CHECKPOINT_FORMAT_SELF_CONTAINED = 1
 
 # The registered variants, as rows of the paper's tables (id, what changes).
@@ -270,7 +270,7 @@ def save_checkpoint(path: str | Path, model: nn.Module, cfg: AgentConfig, extra:
     file instead (its name and encoder_digest), and load_checkpoint fills them from it, looked up
     beside the checkpoint. encoder: "auto" = <checkpoint dir>/encoder_pretrained.pt where it exists,
     a path (it must lie beside the checkpoint, else the checkpoint stays self-contained), or None
-    (self-contained). Trained tensors (the small encoder, heads, a fine-tuned f_large) are stored.
+    (self-contained). Trained tensors (heads, a fine-tuned f_small or f_large) are stored.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -319,7 +319,7 @@ def _read_encoder(ck_path: Path, enc: Path) -> dict:
 
 
 def _compact(ck: dict, enc: Path, path: Path) -> dict:
-    """ck (self-contained, fp16) without the f_large tensors that the encoder file holds bit for bit."""
+    """ck (self-contained, fp16) without the f_large / f_small tensors that the encoder file holds bit for bit."""
     sd = ck["state_dict"]
     pre = _read_encoder(path, enc)
     keys = [k for k in sd if k.startswith(_SHARED) and k.split(".", 1)[1] in pre
