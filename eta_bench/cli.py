@@ -194,6 +194,10 @@ def cmd_bench(a) -> int:
         print("  ".join(f"{c:>26}" for c in cols))
         for r in res:
             print("  ".join(f"{r[c]:>26.2f}" if isinstance(r[c], float) else f"{str(r[c]):>26}" for c in cols))
+        lat = {r["agent"]: r["latency_ms_median"] for r in res}
+        for fast in ("async", "small-only"):
+            if lat.get(fast) and lat.get("base"):
+                print(f"{fast}/base latency (medians): {lat[fast] / lat['base']:.2f}")
     else:
         for k, v in res.items():
             print(f"{k:>28}: {v}")

@@ -21,6 +21,7 @@ from torch import nn
 
 from eta_bench.agents import control
 from eta_bench.agents.base import Agent, AgentError, register_agent
+from eta_bench.agents.large_worker import LargeEncoderProcess, select_batch
 from eta_bench.agents.models import (N_PATH, N_WAYPOINTS, ActionConfig, EncoderConfig, EtaModel,
                                      ForecastConfig, MlpModel, ModelConfig, action_to_residuals,
                                      n_params, residuals_to_action)
@@ -145,8 +146,14 @@ class RuntimeConfig:
     large_nice: int = 10  # niceness of the worker thread (Linux): under CPU contention the
     #                       critical path keeps its core and the worker falls behind instead
     delta: float = 0.5  # [s] age of the frame f_large sees in the async variants
+    large_worker: str = "process"  # where f_large runs in the async variants: "process" (its own
+    #   interpreter, so no GIL shared with the critical path) or "thread" (a worker thread)
     wait_for_past: bool = True  # wait (off the latency clock) for f_large(t - delta) when the
     #   simulator outruns the worker; False: use the newest encoded older frame (stale_ticks)
+
+    def __post_init__(self):
+        if self.large_worker not in ("process", "thread"):
+            raise ValueError(f"large_worker must be 'process' or 'thread', got {self.large_worker!r}")
 
 
 @dataclass(frozen=True)
@@ -639,19 +646,8 @@ class LargeEncoderEngine:
         self._thread.join(timeout=10.0)
 
     def _take(self) -> list[tuple[int, torch.Tensor]]:
-        q = self._queue
-        # Among the queued frames at or before the wanted key only the newest can still be used.
-        stale = [i for i, (e, k, _) in enumerate(q) if e == self._epoch and k <= self._want]
-        drop = set(stale[:-1]) | {i for i, (e, _, _) in enumerate(q) if e != self._epoch}
-        if drop:
-            self.dropped += len(drop)
-            kept = [item for i, item in enumerate(q) if i not in drop]
-            q.clear()
-            q.extend(kept)
-        batch = []
-        while q and len(batch) < self.max_batch:
-            _, k, img = q.popleft()
-            batch.append((k, img))
+        batch, dropped = select_batch(self._queue, self._epoch, self._want, self.max_batch)
+        self.dropped += dropped
         return batch
 
     def _run(self) -> None:
@@ -764,9 +760,15 @@ class EtaAgent(LearnedAgent):
         super().__init__(cfg, checkpoint)
         m = self.model
         self.large = CallRecorder(m.large) if m.large is not None else None
-        self.engine = (LargeEncoderEngine(lambda x: m.pool(self.large(x)), cfg.runtime.max_batch,
-                                          cfg.runtime.large_threads, cfg.runtime.large_nice)
-                       if cfg.is_async else None)
+        rt = cfg.runtime
+        self.engine = None
+        if cfg.is_async and rt.large_worker == "process":
+            e = cfg.model.encoder
+            self.engine = LargeEncoderProcess(m.large, m.grid, (3, e.height, e.width), rt.max_batch,
+                                              rt.large_threads, rt.large_nice)
+        elif cfg.is_async:
+            self.engine = LargeEncoderEngine(lambda x: m.pool(self.large(x)), rt.max_batch,
+                                             rt.large_threads, rt.large_nice)
         self._history: dict[int, tuple] = {}  # frame key [ms] -> (residuals, speed, target points)
         self.stale_ticks = 0
         self.waited_ms = 0.0
@@ -796,6 +798,8 @@ class EtaAgent(LearnedAgent):
             pass
 
     def _large_fps(self) -> float | None:
+        if isinstance(self.engine, LargeEncoderProcess):
+            return self.engine.frames_per_s()
         return self.large.frames_per_s() if self.large is not None else None
 
     def info(self) -> dict:
@@ -804,6 +808,7 @@ class EtaAgent(LearnedAgent):
         d["waited_ticks"] = self.waited_ticks
         d["waited_ms_total"] = self.waited_ms
         if self.engine is not None:
+            d["large_worker"] = self.cfg.runtime.large_worker
             bs = self.engine.batch_sizes
             d["large_batch_mean"] = float(np.mean(bs)) if bs else None
             d["large_batch_max"] = int(max(bs)) if bs else None
@@ -819,11 +824,16 @@ class EtaAgent(LearnedAgent):
         key = int(round(obs.time * 1000.0))
         feats = cfg.model.features if cfg.test_features != "gt" else "gt"
         visual = []
+        submitted = False
         if self.engine is not None:
-            self.engine.submit(key, img)
             if self._first_key is None:
                 self._first_key = key
             want = key - int(round(cfg.runtime.delta * 1000.0))
+            if max(want, self._first_key) >= key:  # the route's first tick needs this very frame
+                self.engine.submit(key, img)
+                submitted = True
+            if isinstance(self.engine, LargeEncoderProcess):
+                self.engine.poll()  # take in the results that arrived (on the clock)
             if cfg.runtime.wait_for_past:
                 # The frame of t - delta was submitted delta ago in simulated time; the simulator
                 # runs faster than real time, so the worker may not have finished it yet, though in
@@ -854,6 +864,10 @@ class EtaAgent(LearnedAgent):
             for old in [h for h in self._history if h < key - 2000 * cfg.runtime.delta]:
                 del self._history[old]
         ctrl = self._control(res, float(obs.speed))
+        if self.engine is not None and not submitted:
+            # Frame t is needed delta from now: f_large starts on it once the control is out, in
+            # the slack of the tick, instead of competing with this tick's critical path.
+            self.engine.submit(key, img)
         self._latency.append(1000.0 * (time.perf_counter() - t0 - waited))
         self._cpu.append(1000.0 * (time.thread_time() - c0))
         self.waited_ms += 1000.0 * waited
@@ -920,35 +934,46 @@ def synthetic_observations(ticks: int, seed: int = 0):
 
 
 def bench_agents(ticks: int = 100, agents: list[str] | None = None, hz: float | None = 20.0,
-                 config_dir: str | Path | None = None) -> list[dict]:
+                 config_dir: str | Path | None = None, rounds: int = 5) -> list[dict]:
     """Times every variant in this process on the same synthetic observation stream.
 
-    hz: pace the stream in real time (a 20 Hz camera; None: back to back). Trained weights are used
-    where agents/<name>.pt exists, untrained ones otherwise (latency does not depend on them; the
-    "weights" field says which).
+    The agents take turns: `rounds` rounds, each agent running its next ticks / rounds ticks per
+    round, the order rotated every round, so that a drift of the machine's speed (other processes,
+    clock changes) falls on every agent alike. hz: pace each agent's ticks in real time (a 20 Hz
+    camera; None: back to back). Trained weights are used where agents/<name>.pt exists, untrained
+    ones otherwise (latency does not depend on them; the "weights" field says which).
     """
-    rows = []
-    for name in agents or list(VARIANTS):
-        cfg = load_config(name, config_dir)
-        path = AGENTS_DIR / f"{cfg.checkpoint_name}.pt"
-        agent = make_agent(name, cfg, checkpoint=path if path.is_file() else False)
-        rows.append(time_agent(agent, ticks, hz))
-    return rows
-
-
-def time_agent(agent: LearnedAgent, ticks: int = 100, hz: float | None = 20.0) -> dict:
-    """One agent over the synthetic stream (closed afterwards) -> its bench row."""
-    agent.reset(None)
+    names = agents or list(VARIANTS)
+    rounds = max(1, min(rounds, ticks))
+    made: list[tuple[LearnedAgent, object]] = []
     try:
-        t_next = time.perf_counter()
-        for obs in synthetic_observations(ticks):
-            agent.act(obs)
-            if hz:
-                t_next += 1.0 / hz
-                time.sleep(max(0.0, t_next - time.perf_counter()))
-        info = agent.info()
+        for name in names:
+            cfg = load_config(name, config_dir)
+            path = AGENTS_DIR / f"{cfg.checkpoint_name}.pt"
+            agent = make_agent(name, cfg, checkpoint=path if path.is_file() else False)
+            agent.reset(None)
+            made.append((agent, synthetic_observations(ticks)))
+        for r in range(rounds):
+            n = ticks // rounds + (1 if r < ticks % rounds else 0)
+            for agent, stream in made[r % len(made):] + made[:r % len(made)]:
+                _pace(agent, stream, n, hz)
+        return [_bench_row(agent) for agent, _ in made]
     finally:
-        agent.close()
+        for agent, _ in made:
+            agent.close()
+
+
+def _pace(agent: LearnedAgent, stream, n: int, hz: float | None) -> None:
+    t_next = time.perf_counter()
+    for _ in range(n):
+        agent.act(next(stream))
+        if hz:
+            t_next += 1.0 / hz
+            time.sleep(max(0.0, t_next - time.perf_counter()))
+
+
+def _bench_row(agent: LearnedAgent) -> dict:
+    info = agent.info()
     return {"agent": agent.name, "latency_ms_median": info["latency_ms_median"],
             "latency_ms_p95": info["latency_ms_p95"], "cpu_ms_median": info["cpu_ms_median"],
             "large_encoder_frames_per_s": info["large_encoder_frames_per_s"],

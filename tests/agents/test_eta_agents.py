@@ -3,6 +3,9 @@ waiting frames, checkpoints that do not match their config fail in one clear lin
 from __future__ import annotations
 
 import dataclasses
+import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -13,10 +16,16 @@ import torch
 from eta_bench.agents import eta
 from eta_bench.agents.base import _REGISTRY
 from eta_bench.agents.eta import CheckpointError, WaypointController, make_agent, tiny
+from eta_bench.agents.large_worker import LargeEncoderProcess
+from eta_bench.agents.models import ViT, pool2x2
 
 
-def _agent(name, **kw):
-    return make_agent(name, tiny(eta.load_config(name)), checkpoint=False, **kw)
+def _agent(name, worker=None, **kw):
+    """A tiny untrained variant; worker: where f_large runs ("thread" lets a test slow it down)."""
+    cfg = tiny(eta.load_config(name))
+    if worker:
+        cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, large_worker=worker))
+    return make_agent(name, cfg, checkpoint=False, **kw)
 
 
 def _main_thread_calls(agent) -> int:
@@ -44,8 +53,8 @@ def test_every_variant_is_registered_builds_and_acts(name):
         agent.close()
 
 
-def test_async_critical_path_never_calls_the_large_encoder():
-    agent = _agent("async")
+def test_async_critical_path_never_calls_the_large_encoder_thread_worker():
+    agent = _agent("async", "thread")
     agent.reset(None)
     try:
         for obs in eta.synthetic_observations(30):
@@ -86,8 +95,8 @@ class _Slow(torch.nn.Module):
         return self.inner(x)
 
 
-def test_waiting_frames_are_encoded_in_batches():
-    agent = _agent("async")
+def test_waiting_frames_are_encoded_in_batches_thread_worker():
+    agent = _agent("async", "thread")
     agent.large.module = _Slow(agent.large.module, 0.05)  # f_large slower than the ticks come
     agent.reset(None)
     try:
@@ -105,7 +114,7 @@ def test_waiting_frames_are_encoded_in_batches():
 def test_async_uses_exactly_the_frame_of_half_a_second_ago_and_waits_off_the_clock():
     # f_large (60 ms) is slower than the simulator feeds frames (back to back): the agent waits for
     # the frame of t - 0.5 s instead of taking an older one, and the wait is not latency.
-    agent = _agent("async")
+    agent = _agent("async", "thread")
     agent.large.module = _Slow(agent.large.module, 0.06)
     agent.reset(None)
     try:
@@ -124,7 +133,8 @@ def test_async_uses_exactly_the_frame_of_half_a_second_ago_and_waits_off_the_clo
 
 def test_without_waiting_a_slow_worker_gives_stale_features():
     cfg = tiny(eta.load_config("async"))
-    cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, wait_for_past=False))
+    cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, wait_for_past=False,
+                                                               large_worker="thread"))
     agent = make_agent("async", cfg, checkpoint=False)
     agent.large.module = _Slow(agent.large.module, 0.06)
     agent.reset(None)
@@ -134,6 +144,90 @@ def test_without_waiting_a_slow_worker_gives_stale_features():
         assert agent.info()["stale_ticks"] > 0 and agent.info()["waited_ticks"] == 0
     finally:
         agent.close()
+
+
+def test_process_worker_feeds_the_critical_path_without_it_calling_the_large_encoder():
+    agent = _agent("async", "process")
+    agent.reset(None)
+    try:
+        assert isinstance(agent.engine, LargeEncoderProcess) and agent.engine.pid != os.getpid()
+        frames = {}
+        for obs in eta.synthetic_observations(30):
+            agent.act(obs)
+            frames[int(round(obs.time * 1000))] = obs.images["camera"]
+        assert len(agent.large.calls) == 0  # nothing in this process ran f_large
+        key = agent.last_feature_key
+        assert key == 29 * 50 - 500  # the frame of t - 0.5 s, encoded by the child
+        img = torch.from_numpy(frames[key]).permute(2, 0, 1)[None]
+        with torch.inference_mode():
+            want = agent.model.pool(agent.model.large(img))
+        got = agent.engine.lookup(key)[1]
+        assert torch.equal(got, want)  # the same weights and ops: bit-identical features
+        assert agent.info()["large_encoder_frames_per_s"] > 0 and agent.info()["large_worker"] == "process"
+    finally:
+        agent.close()
+
+
+def test_process_and_thread_workers_drive_identically():
+    ctrls = {}
+    for worker in ("thread", "process"):
+        torch.manual_seed(0)  # the same untrained weights (the child copies them when it starts)
+        agent = _agent("async", worker)
+        agent.reset(None)
+        try:
+            ctrls[worker] = np.array([agent.act(obs) for obs in eta.synthetic_observations(25)])
+        finally:
+            agent.close()
+    assert np.array_equal(ctrls["thread"], ctrls["process"])
+
+
+def _vit_engine(max_batch=8):
+    cfg = eta.load_config("async").model.encoder  # full size: an encode takes milliseconds
+    vit = ViT(cfg).eval()
+    return vit, LargeEncoderProcess(vit, cfg.grid, (3, cfg.height, cfg.width), max_batch=max_batch)
+
+
+def test_process_worker_encodes_waiting_frames_in_batches_and_cleans_up():
+    vit, engine = _vit_engine()
+    try:
+        frames = [torch.randint(0, 255, (3, 128, 256), dtype=torch.uint8) for _ in range(24)]
+        for i, f in enumerate(frames):  # a burst: far faster than f_large encodes
+            engine.submit(50 * i, f)
+        assert engine.wait_key(50 * 23) in (True, False)
+        assert sum(engine.batch_sizes) == 24 and max(engine.batch_sizes) > 1
+        assert max(engine.batch_sizes) <= 8 and engine.dropped == 0
+        with torch.inference_mode():
+            want = pool2x2(vit(torch.stack(frames[5:6])), vit.cfg.grid)
+        assert torch.allclose(engine.lookup(250)[1], want, atol=1e-5)  # batched: same to fp32 rounding
+        with pytest.raises(ValueError, match="uint8 frames of shape"):
+            engine.submit(5000, torch.zeros(3, 64, 64, dtype=torch.uint8))
+    finally:
+        engine.close()
+    assert engine._proc.poll() is not None  # the child is gone
+    assert not [f for f in os.listdir("/dev/shm") if f.startswith("eta-large-")] if os.path.isdir("/dev/shm") else True
+
+
+def test_process_worker_exits_with_its_parent(tmp_path):
+    code = ("import os, sys; from eta_bench.agents import eta; from eta_bench.agents.models import ViT; "
+            "from eta_bench.agents.large_worker import LargeEncoderProcess; "
+            "c = eta.tiny(eta.load_config('async')).model.encoder; "
+            "e = LargeEncoderProcess(ViT(c), c.grid, (3, c.height, c.width)); "
+            "print(e.pid, flush=True); os._exit(0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    pid = int(out.stdout.split()[0])
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and _alive(pid):
+        time.sleep(0.05)
+    assert not _alive(pid)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
 
 
 def test_reset_starts_a_fresh_route():
