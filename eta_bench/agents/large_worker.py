@@ -82,15 +82,16 @@ class LargeEncoderProcess:
         finally:
             os.close(fd)
         env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
-        self._proc = subprocess.Popen([sys.executable, "-m", "eta_bench.agents.large_worker"],
-                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
-                                      close_fds=True)
-        self.pid = self._proc.pid
-        self._out = Connection(os.dup(self._proc.stdin.fileno()), readable=False)
-        self._in = Connection(os.dup(self._proc.stdout.fileno()), writable=False)
-        self._proc.stdin.close()
-        self._proc.stdout.close()
+        self._proc = self._in = self._out = None
         try:
+            self._proc = subprocess.Popen([sys.executable, "-m", "eta_bench.agents.large_worker"],
+                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+                                          close_fds=True)
+            self.pid = self._proc.pid
+            self._out = Connection(os.dup(self._proc.stdin.fileno()), readable=False)
+            self._in = Connection(os.dup(self._proc.stdout.fileno()), writable=False)
+            self._proc.stdin.close()
+            self._proc.stdout.close()
             init = {"encoder": dataclasses.asdict(encoder.cfg), "depth": len(encoder.blocks),
                     "state": {k: v.detach().cpu().numpy() for k, v in encoder.state_dict().items()},
                     "grid": tuple(grid), "threads": threads, "max_batch": max_batch, "nice": nice,
@@ -125,7 +126,10 @@ class LargeEncoderProcess:
         self._ring[at + _SEQ.size:at + self._slot] = np.ascontiguousarray(image.numpy()).data.cast("B")
         self._ring[at:at + _SEQ.size] = _SEQ.pack(seq)
         want = self._want if self._want != -math.inf else -(1 << 62)
-        self._out.send_bytes(_HEADER.pack(self._epoch, key, int(want), seq))
+        try:
+            self._out.send_bytes(_HEADER.pack(self._epoch, key, int(want), seq))
+        except OSError as exc:
+            raise RuntimeError(f"f_large worker process is gone (exit code {self._proc.poll()})") from exc
 
     def poll(self) -> None:
         """Takes in whatever results have arrived, without blocking."""
@@ -173,11 +177,12 @@ class LargeEncoderProcess:
         for conn in (self._in, self._out):  # EOF (or EPIPE) tells the child to exit
             if conn is not None:
                 conn.close()
-        try:
-            self._proc.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            self._proc.wait()
+        if self._proc is not None:
+            try:
+                self._proc.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
         self._ring.close()
 
     def _block(self, deadline: float, what: str) -> None:

@@ -207,6 +207,20 @@ def test_process_worker_encodes_waiting_frames_in_batches_and_cleans_up():
     assert not [f for f in os.listdir("/dev/shm") if f.startswith("eta-large-")] if os.path.isdir("/dev/shm") else True
 
 
+def test_a_dead_process_worker_is_one_clear_error():
+    _, engine = _vit_engine()
+    try:
+        engine._proc.kill()
+        engine._proc.wait()
+        frame = torch.zeros(3, 128, 256, dtype=torch.uint8)
+        with pytest.raises(RuntimeError, match="f_large worker process"):
+            for i in range(200):  # the first writes may still land in the pipe's buffer
+                engine.submit(50 * i, frame)
+            engine.wait_key(0, timeout=5.0)
+    finally:
+        engine.close()
+
+
 def test_process_worker_exits_with_its_parent(tmp_path):
     code = ("import os, sys; from eta_bench.agents import eta; from eta_bench.agents.models import ViT; "
             "from eta_bench.agents.large_worker import LargeEncoderProcess; "
