@@ -207,6 +207,13 @@ def test_process_worker_encodes_waiting_frames_in_batches_and_cleans_up():
     assert not [f for f in os.listdir("/dev/shm") if f.startswith("eta-large-")] if os.path.isdir("/dev/shm") else True
 
 
+def test_an_unknown_large_worker_is_one_clear_config_error(tmp_path):
+    text = (eta.AGENTS_DIR / "async.toml").read_text().replace('large_worker = "process"', 'large_worker = "gpu"')
+    (tmp_path / "async.toml").write_text(text)
+    with pytest.raises(eta.ConfigError, match="large_worker must be 'process' or 'thread', got 'gpu'"):
+        eta.load_config("async", tmp_path)
+
+
 def test_a_dead_process_worker_is_one_clear_error():
     _, engine = _vit_engine()
     try:
