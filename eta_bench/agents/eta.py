@@ -575,8 +575,9 @@ class CallRecorder(nn.Module):
 
 class LargeEncoderEngine:
     """A worker thread that encodes queued frames with f_large, several at once when several wait,
-    into a feature cache keyed by frame time [ms]. torch releases the GIL inside its ops, so the
-    worker computes on another core while the main thread runs the critical path.
+    into a feature cache keyed by frame time [ms] (runtime.large_worker = "thread"; the default is
+    the child process of eta_bench.agents.large_worker). torch releases the GIL inside its ops, so
+    the worker computes on another core, but its Python between ops contends with the critical path.
 
     Frames that can no longer be the freshest usable one for any tick are dropped unencoded, so the
     worker never falls behind by more than a batch.
@@ -746,14 +747,16 @@ def _inputs(obs: Observation):
 class EtaAgent(LearnedAgent):
     """Base, async and the ablations. Sync variants run everything in act(). Async variants:
 
-    every frame goes to the f_large worker; at tick t the forecaster reads the cached features of
-    the frame of t - delta (10 ticks at 20 Hz) with the conditioning of that tick (the action this
+    every frame goes to the f_large worker (runtime.large_worker: a child process, or a thread)
+    once the tick's control is computed; at tick t the forecaster reads the cached features of the
+    frame of t - delta (10 ticks at 20 Hz) with the conditioning of that tick (the action this
     agent predicted then, speed, target points). Before that frame exists (the first 0.5 s of a
-    route) the earliest cached frame stands in, and at the very first tick act() waits once for the
-    worker to encode frame 0 (left out of the latency: the first ticks are warm-up anyway). If the
-    worker lags, the newest older frame is used (counted in info()["stale_ticks"]).
-    Critical path (timed): frame to tensor, f_small, f_forecast, f_action, controller; the mask
-    head is training-only.
+    route) the earliest cached frame stands in, and at the very first tick act() hands frame 0
+    over first and waits once for it (left out of the latency: the first ticks are warm-up
+    anyway). With runtime.wait_for_past the agent waits, off the clock, for the frame of t - delta;
+    without it a lagging worker's newest older frame is used (counted in info()["stale_ticks"]).
+    Critical path (timed): frame to tensor, f_small, f_forecast, f_action, controller, handing
+    the frame over; the mask head is training-only.
     """
 
     def __init__(self, cfg: AgentConfig, checkpoint: str | Path | bool | None = None):
