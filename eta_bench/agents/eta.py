@@ -141,9 +141,9 @@ class ControllerConfig:
 @dataclass(frozen=True)
 class RuntimeConfig:
     threads: int = 1  # torch intra-op threads of the critical path (main thread)
-    large_threads: int = 1  # intra-op threads of the f_large worker thread
+    large_threads: int = 1  # intra-op threads of the f_large worker
     max_batch: int = 8  # frames the worker encodes in one batch at most
-    large_nice: int = 10  # niceness of the worker thread (Linux): under CPU contention the
+    large_nice: int = 10  # niceness of the f_large worker (Linux): under CPU contention the
     #                       critical path keeps its core and the worker falls behind instead
     delta: float = 0.5  # [s] age of the frame f_large sees in the async variants
     large_worker: str = "process"  # where f_large runs in the async variants: "process" (its own
