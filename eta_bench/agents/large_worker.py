@@ -76,6 +76,7 @@ class LargeEncoderProcess:
         self._slot = _SEQ.size + int(np.prod(self.shape))
         ring_dir = "/dev/shm" if os.path.isdir("/dev/shm") else None
         fd, ring_path = tempfile.mkstemp(prefix="eta-large-", dir=ring_dir)
+        self.ring_path = ring_path
         try:
             os.ftruncate(fd, SLOTS * self._slot)
             self._ring = mmap.mmap(fd, SLOTS * self._slot)

@@ -193,7 +193,7 @@ def test_process_worker_encodes_waiting_frames_in_batches_and_cleans_up():
         frames = [torch.randint(0, 255, (3, 128, 256), dtype=torch.uint8) for _ in range(24)]
         for i, f in enumerate(frames):  # a burst: far faster than f_large encodes
             engine.submit(50 * i, f)
-        assert engine.wait_key(50 * 23) in (True, False)
+        engine.wait_key(50 * 23)
         assert sum(engine.batch_sizes) == 24 and max(engine.batch_sizes) > 1
         assert max(engine.batch_sizes) <= 8 and engine.dropped == 0
         with torch.inference_mode():
@@ -204,7 +204,7 @@ def test_process_worker_encodes_waiting_frames_in_batches_and_cleans_up():
     finally:
         engine.close()
     assert engine._proc.poll() is not None  # the child is gone
-    assert not [f for f in os.listdir("/dev/shm") if f.startswith("eta-large-")] if os.path.isdir("/dev/shm") else True
+    assert not os.path.exists(engine.ring_path)  # unlinked once the child had mapped it
 
 
 def test_an_unknown_large_worker_is_one_clear_config_error(tmp_path):
