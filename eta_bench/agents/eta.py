@@ -21,7 +21,7 @@ from torch import nn
 
 from eta_bench.agents import control
 from eta_bench.agents.base import Agent, AgentError, register_agent
-from eta_bench.agents.large_worker import LargeEncoderProcess, select_batch
+from eta_bench.agents.large_worker import LargeEncoderProcess, pick_cached, select_batch
 from eta_bench.agents.models import (N_PATH, N_WAYPOINTS, ActionConfig, EncoderConfig, EtaModel,
                                      ForecastConfig, MlpModel, ModelConfig, action_to_residuals,
                                      n_params, residuals_to_action)
@@ -615,14 +615,7 @@ class LargeEncoderEngine:
         cached (the first ticks of a route); None if nothing is cached yet."""
         with self._cv:
             self._want = max(self._want, want)
-            if not self._cache:
-                return None
-            keys = sorted(self._cache)
-            older = [k for k in keys if k <= want]
-            k = older[-1] if older else keys[0]
-            for old in older[:-1]:  # never needed again
-                del self._cache[old]
-            return k, self._cache[k]
+            return pick_cached(self._cache, want)
 
     def wait_any(self, timeout: float = 60.0) -> None:
         """Block until some frame of this route is encoded (only the very first tick does this)."""

@@ -50,6 +50,20 @@ def select_batch(pending: collections.deque, epoch: int, want: float, max_batch:
     return batch, len(drop)
 
 
+def pick_cached(cache: dict[int, torch.Tensor], want: int) -> tuple[int, torch.Tensor] | None:
+    """(key, features) of frame `want` in the cache; else of the newest frame before it; else of
+    the earliest one (the first ticks of a route); None if the cache is empty. Frames older than
+    the one returned are never needed again and are evicted."""
+    if not cache:
+        return None
+    keys = sorted(cache)
+    older = [k for k in keys if k <= want]
+    k = older[-1] if older else keys[0]
+    for old in older[:-1]:
+        del cache[old]
+    return k, cache[k]
+
+
 class LargeEncoderProcess:
     """The f_large worker as a child process; features are cached by frame key [ms].
 
@@ -142,14 +156,7 @@ class LargeEncoderProcess:
         cached (the first ticks of a route); None if nothing is cached yet."""
         self.poll()
         self._want = max(self._want, want)
-        if not self._cache:
-            return None
-        keys = sorted(self._cache)
-        older = [k for k in keys if k <= want]
-        k = older[-1] if older else keys[0]
-        for old in older[:-1]:
-            del self._cache[old]
-        return k, self._cache[k]
+        return pick_cached(self._cache, want)
 
     def wait_any(self, timeout: float = 60.0) -> None:
         self.poll()
