@@ -102,7 +102,7 @@ def load_baseline(path: str | os.PathLike = DEFAULT_BASELINE) -> dict:
 # --- tolerances -----------------------------------------------------------------------------
 
 
-def wilson_interval(k: int, n: int, z: float = _Z) -> tuple[float, float]:
+def wilson_interval(k: float, n: int, z: float = _Z) -> tuple[float, float]:
     """Wilson score interval of a binomial proportion k/n (fractions 0..1)."""
     if n <= 0:
         return 0.0, 1.0
@@ -134,6 +134,10 @@ def ds_tolerance(base: Mapping, now: Mapping) -> tuple[float, str]:
     std s (assumed the same for the current run): t(0.975, S_b - 1) * s * sqrt(1/S_b + 1/S_now).
     With one baseline seed the seed spread is unknown, so the route-level standard error
     stands in: t(0.975, N - 1) * (route std / sqrt(N)) * sqrt(1 + 1/S_now).
+    Where every baseline route scored the same (route std 0: an expert at 100 on every route),
+    the sample shows no spread but does not prove there is none; the DS fraction p is then
+    bounded as a proportion of N routes, by its lower Wilson error:
+    100 * (p - wilson_lo(pN, N)) * sqrt(1 + 1/S_now) (44 routes at DS 100: 11.4 points).
     """
     ds_b = base["driving_score"]
     s_b, s_now = len(ds_b["per_seed"]), max(len(now["driving_score"]["per_seed"]), 1)
@@ -142,6 +146,10 @@ def ds_tolerance(base: Mapping, now: Mapping) -> tuple[float, str]:
         t = float(stats.t.ppf(q, s_b - 1))
         return t * ds_b["std"] * math.sqrt(1 / s_b + 1 / s_now), f"t({s_b - 1}) seed std"
     n = int(base["n_routes"])
+    if n > 0 and ds_b["route_std"][0] == 0.0:
+        p = min(max(ds_b["mean"] / 100.0, 0.0), 1.0)
+        lo, _ = wilson_interval(p * n, n)
+        return 100.0 * (p - lo) * math.sqrt(1 + 1 / s_now), "Wilson, no route spread"
     se = ds_b["route_std"][0] / math.sqrt(n) if n > 0 else 0.0
     t = float(stats.t.ppf(q, n - 1)) if n > 1 else _Z
     return t * se * math.sqrt(1 + 1 / s_now), f"t({n - 1}) route SE"

@@ -67,10 +67,11 @@ def test_a_large_ability_drop_fails(tmp_path):
     # Overtaking 10/10 -> 2/10: drop 80 points > tolerance.
     assert by["Overtaking"]["verdict"] == "FAIL" and by["Overtaking"]["drop"] == pytest.approx(80.0)
     assert by["Emergency_Brake"]["verdict"] == "pass"
-    # DS 100 -> (2 x 100 + 8 x 60 + 4 x 100) / 14 = 77.14, single seed with a baseline route
-    # std of 0: tolerance 0, so the DS row fails too.
+    # DS 100 -> (2 x 100 + 8 x 60 + 4 x 100) / 14 = 77.14, a drop of 22.86. A single seed
+    # with every route at 100: Wilson bound of 14/14, 100 x (1 - 0.7847) x sqrt(2) = 30.45.
     assert by["driving_score"]["now"] == pytest.approx(1080 / 14)
-    assert by["driving_score"]["verdict"] == "FAIL"
+    assert by["driving_score"]["tolerance"] == pytest.approx(30.45, abs=0.01)
+    assert by["driving_score"]["verdict"] == "pass"
     text = regress.format_check_table(rows)
     assert "FAIL" in text and "Overtaking" in text and "tolerance" in text.splitlines()[0]
 
@@ -90,6 +91,14 @@ def test_ds_tolerance_from_seeds_or_routes():
     tol, method = regress.ds_tolerance(one, now)
     # t(0.975, 15) = 2.1314; SE 20 / 4 = 5; x sqrt(1 + 1) -> 15.07
     assert tol == pytest.approx(2.1314 * 5 * math.sqrt(2), abs=0.01) and "route SE" in method
+    # Every route at the same score: no route spread, so the Wilson bound of the DS fraction.
+    flat = {"n_routes": 44, "driving_score": {"per_seed": [100.0], "route_std": [0.0],
+                                              "mean": 100.0, "std": 0.0}}
+    tol, method = regress.ds_tolerance(flat, {"driving_score": {"per_seed": [99.0]}})
+    lo, _ = regress.wilson_interval(44, 44)  # 44 / (44 + 1.96^2) = 0.9197
+    assert lo == pytest.approx(44 / (44 + 1.959964 ** 2))
+    assert tol == pytest.approx(100 * (1 - lo) * math.sqrt(2)) and "Wilson" in method
+    assert 11.0 < tol < 12.0
     three = {"n_routes": 16, "driving_score": {"per_seed": [48.0, 50.0, 52.0],
                                                "route_std": [20.0] * 3, "mean": 50.0, "std": 2.0}}
     tol, method = regress.ds_tolerance(three, {"driving_score": {"per_seed": [1.0] * 3}})
