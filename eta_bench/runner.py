@@ -4,9 +4,7 @@ from __future__ import annotations
 import gzip
 import json
 import math
-import multiprocessing as mp
 import os
-import signal
 import sys
 import time
 import traceback
@@ -15,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from eta_bench import pool
 from eta_bench.record import DT, EpisodeLog, Termination, empty_trace
 from eta_bench.sim.world import RouteSpec
 
@@ -275,13 +274,7 @@ class _Video:
 
 def _worker_main(conn, agent_spec: str, latency: str) -> None:
     """A worker process: loads the agent once, then runs the routes it is sent."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except Exception:
-        pass
+    pool.worker_setup()
     from eta_bench.agents.base import load_agent
 
     try:
@@ -304,74 +297,21 @@ def _worker_main(conn, agent_spec: str, latency: str) -> None:
         _close(agent)
 
 
-@dataclass
-class _Slot:
-    proc: object = None
-    conn: object = None
-    task: tuple | None = None
-    started: float = 0.0
-
-
-def _start_worker(ctx, agent_spec: str, latency: str) -> _Slot:
-    parent, child = ctx.Pipe()
-    p = ctx.Process(target=_worker_main, args=(child, agent_spec, latency), daemon=True)
-    p.start()
-    child.close()
-    return _Slot(proc=p, conn=parent)
-
-
 def iter_local(tasks: list[tuple[RouteSpec, int, str | None]], cfg: RunConfig, agent_name: str):
     """Run tasks in worker processes; yields (route, seed_index, EpisodeLog) as they finish.
-    A route whose worker outlives the wall-clock limit becomes an agent-crashed record."""
-    ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
-    queue = list(tasks)
-    slots = [_start_worker(ctx, cfg.agent, cfg.latency) for _ in range(min(cfg.workers, len(queue)))]
-    try:
-        while queue or any(s.task for s in slots):
-            for i, s in enumerate(slots):
-                if s.task is None and queue:
-                    route, k, video = queue.pop(0)
-                    s.task, s.started = (route, k), time.monotonic()
-                    s.conn.send((route.to_dict(), k, video))
-            for i, s in enumerate(slots):
-                if s.task is None:
-                    continue
-                route, k = s.task
-                if s.conn.poll(0.01):
-                    try:
-                        log = EpisodeLog.from_dict(s.conn.recv())
-                    except (EOFError, OSError):
-                        log = _failed_log(route, k, agent_name, Termination.AGENT_CRASHED,
-                                          "worker process died")
-                        slots[i] = _replace(ctx, s, cfg)
-                    slots[i].task = None
-                    yield route, k, log
-                elif not s.proc.is_alive() or time.monotonic() - s.started > cfg.route_timeout:
-                    why = ("agent exceeded the per-route wall-clock limit of "
-                           f"{cfg.route_timeout:.0f} s" if s.proc.is_alive() else "worker process died")
-                    slots[i] = _replace(ctx, s, cfg)
-                    yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED, why)
-    finally:
-        for s in slots:
-            stop_worker(s)
+    A route whose worker died or outlived the wall-clock limit becomes an agent-crashed record."""
+    ctx = pool.context()
 
+    def start() -> pool.Slot:
+        return pool.start_worker(ctx, _worker_main, (cfg.agent, cfg.latency))
 
-def _replace(ctx, s: _Slot, cfg: RunConfig) -> _Slot:
-    stop_worker(s, kill=True)
-    return _start_worker(ctx, cfg.agent, cfg.latency)
-
-
-def stop_worker(s, kill: bool = False) -> None:
-    """Stop a worker slot (anything with .proc and .conn): ask it to finish, else kill it."""
-    try:
-        if not kill and s.proc.is_alive():
-            s.conn.send(None)
-            s.proc.join(timeout=5)
-    except (OSError, BrokenPipeError):
-        pass
-    if s.proc.is_alive():
-        s.proc.kill()
-        s.proc.join(timeout=5)
+    jobs = [((route, k), (route.to_dict(), k, video)) for route, k, video in tasks]
+    for (route, k), reply, why in pool.iter_pool(jobs, start, cfg.workers, cfg.route_timeout):
+        if why is None:
+            yield route, k, EpisodeLog.from_dict(reply)
+        else:
+            why = why if why == pool.DIED else f"agent {why}"
+            yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED, why)
 
 
 def _ray_task(agent_spec: str, route_d: dict, seed_index: int, latency: str, video: str | None):

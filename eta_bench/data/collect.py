@@ -8,17 +8,15 @@ for the format and buckets.py for the bucket definitions.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
-import signal
 import sys
 import time
 import zlib
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from eta_bench import pool
 from eta_bench.data import buckets as bk
 from eta_bench.data import shards as sh
 from eta_bench.record import DT
@@ -240,28 +238,8 @@ def collect_route(agent, route: RouteSpec, out: Path, camera: CameraConfig) -> t
 
 # --- workers -------------------------------------------------------------------------------------
 
-def _die_with_parent() -> None:
-    """Linux: SIGKILL this worker when the collecting process dies (even by SIGKILL), so an
-    orphan never writes a shard behind a resumed collection's back."""
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except Exception:
-        pass
-
-
 def _worker_main(conn, agent_spec: str, out: str, cam_d: dict, parent: int) -> None:
-    _die_with_parent()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except Exception:
-        pass
+    pool.worker_setup()  # an orphan must never write a shard behind a resumed collection's back
     from eta_bench.agents.base import load_agent
     from eta_bench.runner import _one_line
 
@@ -277,63 +255,22 @@ def _worker_main(conn, agent_spec: str, out: str, cam_d: dict, parent: int) -> N
                 return
             res = collect_route(agent, route, Path(out), cam)
         except Exception as exc:
-            res = ([], {"route": route.route_id, "frames": 0, "termination": "collect_failed",
-                        "detail": _one_line(exc), "wall_s": 0.0})
+            res = ([], _failed(route, _one_line(exc)))
         conn.send(res)
-
-
-@dataclass
-class _Slot:
-    proc: object
-    conn: object
-    route: RouteSpec | None = None
-    started: float = 0.0
 
 
 def _iter_workers(routes: list[RouteSpec], agent: str, out: Path, cam: CameraConfig, workers: int):
     """Yield (route, rows, info) as worker processes finish routes (one route per task); a dead
     or hung worker's route is reported failed (nothing committed) and the worker replaced."""
-    ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+    ctx = pool.context()
 
-    def start() -> _Slot:
-        a, b = ctx.Pipe()
-        p = ctx.Process(target=_worker_main, args=(b, agent, str(out), cam.to_dict(), os.getpid()),
-                        daemon=True)
-        p.start()
-        b.close()
-        return _Slot(p, a)
+    def start() -> pool.Slot:
+        return pool.start_worker(ctx, _worker_main, (agent, str(out), cam.to_dict(), os.getpid()))
 
-    from eta_bench.runner import stop_worker as stop
-
-    queue = list(routes)
-    slots = [start() for _ in range(min(workers, len(queue)))]
-    try:
-        while queue or any(s.route for s in slots):
-            for s in slots:
-                if s.route is None and queue:
-                    s.route, s.started = queue.pop(0), time.monotonic()
-                    s.conn.send(s.route.to_dict())
-            for i, s in enumerate(slots):
-                if s.route is None:
-                    continue
-                route = s.route
-                if s.conn.poll(0.01):
-                    try:
-                        rows, info = s.conn.recv()
-                    except (EOFError, OSError):
-                        rows, info = [], _failed(route, "worker process died")
-                        stop(s, kill=True)
-                        slots[i] = s = start()
-                    s.route = None
-                    yield route, rows, info
-                elif not s.proc.is_alive() or time.monotonic() - s.started > ROUTE_TIMEOUT:
-                    why = "worker process died" if not s.proc.is_alive() else "route wall-clock limit"
-                    stop(s, kill=True)
-                    slots[i] = start()
-                    yield route, [], _failed(route, why)
-    finally:
-        for s in slots:
-            stop(s)
+    jobs = [(route, route.to_dict()) for route in routes]
+    for route, reply, why in pool.iter_pool(jobs, start, workers, ROUTE_TIMEOUT):
+        rows, info = reply if why is None else ([], _failed(route, why))
+        yield route, rows, info
 
 
 def _failed(route: RouteSpec, why: str) -> dict:
