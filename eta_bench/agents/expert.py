@@ -248,9 +248,15 @@ class ExpertAgent(Agent):
             # already leans into the bridge).
             h_old = w.layout.lane(legs[k - 1].lane).heading_at(legs[k - 1].s1)
             D = float(np.dot(pb - pa, [-np.sin(h_old), np.cos(h_old)]))
+            # The target lane and the lanes that feed it. The oncoming lane (b -> a) ends where
+            # the target lane starts but feeds nothing into it: it counts only when the ego
+            # leaves it (back from an overtake on a two-way road). Out of a parking strip, a
+            # queue waiting in the oncoming lane would otherwise block the exit for good.
             a, b, i = legs[k].lane
+            from_oncoming = tuple(legs[k - 1].lane[:2]) == (b, a)
             lanes = {legs[k].lane} | {(x, a, i) for x in net.graph if a in net.graph[x]
-                                      and len(net.graph[x][a]) > i}
+                                      and len(net.graph[x][a]) > i
+                                      and (x != b or from_oncoming)}
             old = w.layout.lane(legs[k - 1].lane)
             old_end = self._route_s_of(old.position(old.length, 0.0), 1e9)
             dead = min(sb + 40.0, old_end - 8.0 if old_end is not None else 1e9,

@@ -139,3 +139,16 @@ def test_planned_path_is_drivable():
     env, _ = _drive("VanillaSignalizedTurnEncounterGreenLight", {"turn": "right"}, each=each)
     assert env.monitor.termination.value == "reached"
     assert np.percentile(err, 95) < 1.0
+
+
+def test_pulls_out_of_a_parking_strip_beside_an_oncoming_queue():
+    """bench2drive220's ParkingExit_2: a queue forms in the oncoming lane beside the exit. It
+    feeds nothing into the lane the ego pulls into, so it must not hold the ego in the strip."""
+    from eta_bench.runner import run_route
+    from eta_bench.scenarios.suites import load_suite
+
+    route = next(r for r in load_suite("bench2drive220").routes if r.route_id == "0143")
+    assert route.type == "ParkingExit"
+    log = run_route(ExpertAgent(), route)
+    assert log.termination.value == "reached"
+    assert not {e.kind for e in log.events if e.kind != EventKind.MIN_SPEED}
