@@ -226,7 +226,10 @@ def cmd_reproduce(a) -> int:
     from eta_bench.reproduce import ReproduceConfig, reproduce
 
     path = reproduce(ReproduceConfig(out=a.out, data=a.data, workers=a.workers, seeds=a.seeds,
-                                     device=a.device, retrain=a.retrain, routes_per_type=a.routes_per_type))
+                                     device=a.device, retrain=a.retrain, routes_per_type=a.routes_per_type,
+                                     train_suite=a.train_suite, eval_suite=a.eval_suite,
+                                     agents_dir=a.agents_dir, epochs=a.epochs,
+                                     max_minutes=a.max_minutes))
     print(f"leaderboards: {path}")
     return 0
 
@@ -312,7 +315,14 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     rp.add_argument("--retrain", action="store_true", help="train even where a checkpoint exists")
     rp.add_argument("--routes-per-type", type=int, default=6,
-                    help="demonstrations from the train routes with index < N per type (0: all 25)")
+                    help="demonstrations from the train routes with index < N per type (0: all)")
+    rp.add_argument("--train-suite", default="train", help="suite the demonstrations come from")
+    rp.add_argument("--eval-suite", default="bench2drive220", help="suite every agent is evaluated on")
+    rp.add_argument("--agents-dir", help="checkpoint folder, trained into and evaluated from "
+                    "(default: agents/; checkpoints there are reused unless --retrain)")
+    rp.add_argument("--epochs", type=int, help="epochs of every training stage (default: each config's)")
+    rp.add_argument("--max-minutes", type=float,
+                    help="wall-clock cap of every training stage (default: each config's)")
     rp.set_defaults(fn=cmd_reproduce)
 
     b = sub.add_parser("bench", help="speed benchmarks that print figures")

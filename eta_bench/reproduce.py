@@ -1,7 +1,9 @@
 """From nothing to the leaderboard: collection, training of every variant, evaluation, tables."""
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,8 +26,10 @@ class ReproduceConfig:
     workers: int = 2
     seeds: int = 3
     epochs: int | None = None  # None: each variant's config
+    max_minutes: float | None = None  # wall-clock cap of each training stage; None: each config's
     device: str = "cpu"
-    agents_dir: str = "agents"  # where checkpoints go (committed ones are reused if present)
+    agents_dir: str | None = None  # where checkpoints go and are evaluated from (None: agents/);
+    # checkpoints already there are reused unless retrain
     retrain: bool = False
     routes_per_type: int = 6  # demonstrations from the train routes with index < this (0: all 25 per type)
 
@@ -55,6 +59,27 @@ def _stage(out: Path, name: str, fn) -> None:
 
 
 def reproduce(cfg: ReproduceConfig) -> Path:
+    """Run every stage not done before in cfg.out; return the folder of the tables."""
+    from eta_bench.agents.eta import AGENTS_DIR, CHECKPOINTS_ENV
+    from eta_bench.scenarios.suites import load_suite
+
+    for suite in (cfg.train_suite, cfg.eval_suite):
+        load_suite(suite)  # a bad suite fails now, not after an hour of training
+
+    agents_dir = Path(cfg.agents_dir).resolve() if cfg.agents_dir else AGENTS_DIR
+    cfg = dataclasses.replace(cfg, agents_dir=str(agents_dir))
+    before = os.environ.get(CHECKPOINTS_ENV)
+    os.environ[CHECKPOINTS_ENV] = str(agents_dir)  # the evaluations load what was trained here
+    try:
+        return _reproduce(cfg)
+    finally:
+        if before is None:
+            os.environ.pop(CHECKPOINTS_ENV, None)
+        else:
+            os.environ[CHECKPOINTS_ENV] = before
+
+
+def _reproduce(cfg: ReproduceConfig) -> Path:
     from eta_bench.data.collect import collect
     from eta_bench.leaderboard import format_table, load_rows, plot_ds_vs_latency
     from eta_bench.runner import RunConfig, run
@@ -67,7 +92,8 @@ def reproduce(cfg: ReproduceConfig) -> Path:
     enc = Path(cfg.agents_dir) / "encoder_pretrained.pt"
     if cfg.retrain or not enc.exists():
         _stage(out, "train-encoder", lambda: train("encoder", cfg.data, epochs=cfg.epochs,
-                                                   device=cfg.device, out_dir=cfg.agents_dir))
+                                                   device=cfg.device, out_dir=cfg.agents_dir,
+                                                   max_minutes=cfg.max_minutes))
     for v in VARIANTS:
         if v == "gt-forecast-test":
             continue  # the async checkpoint, tested with true features
@@ -75,7 +101,7 @@ def reproduce(cfg: ReproduceConfig) -> Path:
         if ckpt.exists() and not cfg.retrain:
             continue
         _stage(out, f"train-{v}", lambda v=v: train(v, cfg.data, epochs=cfg.epochs, device=cfg.device,
-                                                     out_dir=cfg.agents_dir))
+                                                     out_dir=cfg.agents_dir, max_minutes=cfg.max_minutes))
     evals = []
     for v in ("expert",) + VARIANTS:
         seeds = cfg.seeds if v in SEEDED else 1

@@ -29,11 +29,19 @@ from eta_bench.record import DT
 from eta_bench.sim.env import Observation
 
 AGENTS_DIR = Path(__file__).resolve().parents[2] / "agents"  # configs and checkpoints
+CHECKPOINTS_ENV = "ETA_BENCH_CHECKPOINTS"  # another folder to load the variants' checkpoints from
 PRETRAINED = "encoder_pretrained.pt"  # the one large encoder every variant starts from
 WARMUP_TICKS = 10  # ticks after reset left out of the latency figures
 WAYPOINT_DT = 0.5  # [s] between predicted waypoints
 CHECKPOINT_FORMAT = 2  # 2: compact (frozen encoder tensors by reference to encoder_pretrained.pt); 1: self-contained
 CHECKPOINT_FORMAT_SELF_CONTAINED = 1
+
+
+
+def checkpoint_dir() -> Path:
+    """Where agents load their checkpoints from: $ETA_BENCH_CHECKPOINTS, else agents/."""
+    return Path(os.environ.get(CHECKPOINTS_ENV) or AGENTS_DIR)
+
 
 # The registered variants, as rows of the paper's tables (id, what changes).
 VARIANTS = {
@@ -686,7 +694,8 @@ class LearnedAgent(Agent, nn.Module):
         self.model = build_model(cfg).eval()
         self.weights = "untrained"
         if checkpoint is not False:
-            path = Path(checkpoint) if checkpoint not in (None, True) else AGENTS_DIR / f"{cfg.checkpoint_name}.pt"
+            path = Path(checkpoint) if checkpoint not in (None, True) else \
+                checkpoint_dir() / f"{cfg.checkpoint_name}.pt"
             if not path.is_file():
                 raise CheckpointError(f"checkpoint {path} not found: train it with "
                                       f"`eta-bench train --agent {cfg.checkpoint_name}`")
@@ -900,8 +909,8 @@ class MlpAgent(LearnedAgent):
 
 def make_agent(name: str, config: AgentConfig | None = None, checkpoint: str | Path | bool | None = None,
                config_dir: str | Path | None = None) -> LearnedAgent:
-    """A variant by name. checkpoint: None = agents/<checkpoint name>.pt (CheckpointError if
-    missing), a path, or False for untrained weights (tests, latency benches)."""
+    """A variant by name. checkpoint: None = <checkpoint_dir()>/<checkpoint name>.pt
+    (CheckpointError if missing), a path, or False for untrained weights (tests, latency benches)."""
     cfg = config or load_config(name, config_dir)
     if cfg.kind == "encoder":
         raise AgentError(f"{name} is the encoder pre-training run, not an agent")
@@ -945,7 +954,7 @@ def bench_agents(ticks: int = 100, agents: list[str] | None = None, hz: float | 
     try:
         for name in names:
             cfg = load_config(name, config_dir)
-            path = AGENTS_DIR / f"{cfg.checkpoint_name}.pt"
+            path = checkpoint_dir() / f"{cfg.checkpoint_name}.pt"
             agent = make_agent(name, cfg, checkpoint=path if path.is_file() else False)
             agent.reset(None)
             made.append((agent, synthetic_observations(ticks)))

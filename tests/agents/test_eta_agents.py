@@ -285,6 +285,20 @@ def test_checkpoint_config_mismatch_is_one_clear_line(tmp_path):
         make_agent("base", cfg, checkpoint=tmp_path / "junk.pt")
 
 
+def test_checkpoints_load_from_the_folder_the_environment_names(tmp_path, monkeypatch):
+    import shutil
+
+    from eta_bench.agents.eta import AGENTS_DIR, CHECKPOINTS_ENV
+
+    monkeypatch.setenv(CHECKPOINTS_ENV, str(tmp_path))
+    with pytest.raises(CheckpointError, match=str(tmp_path / "mlp.pt")):
+        make_agent("mlp")
+    shutil.copy(AGENTS_DIR / "mlp.pt", tmp_path / "mlp.pt")
+    assert make_agent("mlp").weights == str(tmp_path / "mlp.pt")
+    monkeypatch.delenv(CHECKPOINTS_ENV)
+    assert make_agent("mlp").weights == str(AGENTS_DIR / "mlp.pt")
+
+
 def test_gt_forecast_test_uses_the_async_checkpoint():
     f, a = eta.load_config("gt-forecast-test"), eta.load_config("async")
     assert f.checkpoint_name == "async" and f.architecture() == a.architecture()
