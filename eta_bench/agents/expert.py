@@ -119,6 +119,17 @@ def _idm(cfg: ExpertConfig, v: float, v0: float, gap: float, v_lead: float, s0: 
     return a * (free - (s_star / max(gap, 0.1)) ** 2)
 
 
+def feeding_lanes(net, lane: tuple, from_lane: tuple | None = None) -> set:
+    """A lane and the lanes that feed it: the ones that end where it starts. The oncoming lane
+    (b -> a of lane a -> b) ends there too but feeds nothing into it; it counts only where the
+    ego leaves it (from_lane), back from an overtake on a two-way road. Out of a parking strip,
+    a queue in the oncoming lane would otherwise hold the ego for good."""
+    a, b, i = lane
+    from_oncoming = from_lane is not None and tuple(from_lane[:2]) == (b, a)
+    return {tuple(lane)} | {(x, a, i) for x in net.graph if a in net.graph[x]
+                            and len(net.graph[x][a]) > i and (x != b or from_oncoming)}
+
+
 @dataclass
 class _Bridge:
     """A lane change of the route: the route's lateral move from s_a to s_b [m] by D [m]."""
@@ -248,15 +259,7 @@ class ExpertAgent(Agent):
             # already leans into the bridge).
             h_old = w.layout.lane(legs[k - 1].lane).heading_at(legs[k - 1].s1)
             D = float(np.dot(pb - pa, [-np.sin(h_old), np.cos(h_old)]))
-            # The target lane and the lanes that feed it. The oncoming lane (b -> a) ends where
-            # the target lane starts but feeds nothing into it: it counts only when the ego
-            # leaves it (back from an overtake on a two-way road). Out of a parking strip, a
-            # queue waiting in the oncoming lane would otherwise block the exit for good.
-            a, b, i = legs[k].lane
-            from_oncoming = tuple(legs[k - 1].lane[:2]) == (b, a)
-            lanes = {legs[k].lane} | {(x, a, i) for x in net.graph if a in net.graph[x]
-                                      and len(net.graph[x][a]) > i
-                                      and (x != b or from_oncoming)}
+            lanes = feeding_lanes(net, legs[k].lane, from_lane=legs[k - 1].lane)
             old = w.layout.lane(legs[k - 1].lane)
             old_end = self._route_s_of(old.position(old.length, 0.0), 1e9)
             dead = min(sb + 40.0, old_end - 8.0 if old_end is not None else 1e9,
@@ -826,14 +829,9 @@ class ExpertAgent(Agent):
         return True
 
     def _target_lanes_at(self, w, p) -> set:
-        li = w.road.network.get_closest_lane_index(p)
-        a, b, i = li
-        net = w.road.network
-        out = {li}
-        for x in net.graph:
-            if a in net.graph[x] and len(net.graph[x][a]) > i:
-                out.add((x, a, i))
-        return out
+        """The lane at p and its feeders, for a lane change from the ego's lane."""
+        return feeding_lanes(w.road.network, w.road.network.get_closest_lane_index(p),
+                             from_lane=w.ego.lane_index)
 
     def _update_bridges(self, w, acts, s_e, v, v_nom) -> None:
         cfg = self.cfg
