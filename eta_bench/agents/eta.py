@@ -37,7 +37,6 @@ CHECKPOINT_FORMAT = 2  # 2: compact (frozen encoder tensors by reference to enco
 CHECKPOINT_FORMAT_SELF_CONTAINED = 1
 
 
-
 def checkpoint_dir() -> Path:
     """Where agents load their checkpoints from: $ETA_BENCH_CHECKPOINTS, else agents/."""
     return Path(os.environ.get(CHECKPOINTS_ENV) or AGENTS_DIR)
