@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from eta_bench import pool
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,7 +70,7 @@ def _alive(pid: int) -> bool:
 
 def test_route_workers_die_with_the_runner(tmp_path):
     if not sys.platform.startswith("linux"):
-        return
+        pytest.skip("PR_SET_PDEATHSIG and /proc are Linux's")
     p = subprocess.Popen([sys.executable, "-m", "eta_bench.cli", "run", "--agent", "cruise",
                           "--suite", "mini", "--workers", "2", "--quiet", "--out",
                           str(tmp_path / "o")], cwd=ROOT, stdout=subprocess.DEVNULL,
