@@ -17,7 +17,7 @@ from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
 
 from eta_bench.agents.eta import (PRETRAINED, AgentConfig, CheckpointError, build_model, load_config,
                                   load_encoder_state, save_checkpoint, save_encoder)
-from eta_bench.agents.models import N_PATH, N_WAYPOINTS
+from eta_bench.agents.models import N_PATH, N_WAYPOINTS, prior_residuals
 
 LOSS_COLUMNS = ("step", "epoch", "lr", "loss", "waypoints", "path", "mask", "forecast", "seconds")
 
@@ -117,6 +117,11 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     cycle = (tc.cycle_epochs or epochs) * steps_per_epoch
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, tc.warmup_steps, cycle, tc.min_lr_ratio))
 
+    # --- f_forecast's conditioning: the action predicted at t - delta -----------------------------
+    past = None
+    if cfg.kind == "eta" and model.forecaster is not None and tc.past_action == "predicted":
+        past = PastActions(len(ds))
+
     # --- loop -----------------------------------------------------------------------------------
     rows: list[dict] = []
     t0 = time.perf_counter()
@@ -126,9 +131,14 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     bar = tqdm(total=epochs * steps_per_epoch, desc=f"train {cfg.name}", disable=not progress, unit="step")
     for epoch in range(epochs):
         for batch in loader:
+            if past is not None:
+                batch["action_past"] = past.lookup(batch)
             batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
+            preds: dict = {}
             losses = model.losses(batch, forecast_weight=cfg.loss.forecast, mask_weight=cfg.loss.mask,
-                                  large_fn=large_fn, small_fn=small_fn)
+                                  large_fn=large_fn, small_fn=small_fn, predictions=preds)
+            if past is not None:
+                past.store(batch["index"], preds["residuals"])
             opt.zero_grad(set_to_none=True)
             losses["loss"].backward()
             torch.nn.utils.clip_grad_norm_(trainable, tc.grad_clip)
@@ -154,7 +164,9 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
              "stopped_by_time_cap": stopped, "minutes": (time.perf_counter() - t0) / 60.0,
              "samples": len(ds),
              "large_cached_frames": len(large_fn.cache) if isinstance(large_fn, FrozenFeatures) else None,
-             "feature_store": store.describe() if store is not None else None}
+             "feature_store": store.describe() if store is not None else None,
+             "past_action": tc.past_action if model_uses_forecast(cfg, model) else None,
+             "past_action_predicted_share": past.predicted_share() if past is not None else None}
     if cfg.kind == "encoder":
         save_encoder(ckpt_path, model.large, cfg.model.encoder, extra)
     else:
@@ -174,6 +186,47 @@ def pretrain_encoder(data_dir, epochs: int | None = None, device: str = "cpu", o
     demonstrations (the role CLIP plays in the paper) -> <out_dir>/encoder_pretrained.pt."""
     return train("encoder", data_dir, epochs, device, out_dir, seed, max_minutes, progress,
                  config=config, encoder_init=None)
+
+
+def model_uses_forecast(cfg: AgentConfig, model) -> bool:
+    return cfg.kind == "eta" and getattr(model, "forecaster", None) is not None
+
+
+class PastActions:
+    """f_forecast's conditioning in training: the action the model itself predicted for the frame of
+    t - delta, as the agent has it at test time (its own output of that tick), not the expert's plan.
+
+    Every training step stores its (detached) predictions per sample index; a sample reads the
+    latest prediction made for its t - delta frame, made by the weights of some steps ago, as a
+    prediction of 0.5 s ago is at test time. A frame with no prediction yet gets the prior the
+    agent uses on a route's first tick (straight ahead at the speed of t - delta).
+    """
+
+    def __init__(self, n: int):
+        self.res = torch.zeros(n, N_WAYPOINTS + N_PATH, 2)
+        self.have = torch.zeros(n, dtype=torch.bool)
+        self.hits = self.lookups = 0
+
+    def lookup(self, batch: dict) -> torch.Tensor:
+        if "index" not in batch or "index_past" not in batch:
+            raise TrainError("train.past_action = 'predicted' needs samples with 'index' and "
+                             "'index_past' (the dataset indices of frame t and of t - delta)")
+        idx = torch.as_tensor(batch["index_past"]).long()
+        have = self.have[idx]
+        out = prior_residuals(batch["speed_past"])
+        out[have] = self.res[idx[have]]
+        self.hits += int(have.sum())
+        self.lookups += len(idx)
+        return out
+
+    def store(self, index, residuals: torch.Tensor) -> None:
+        idx = torch.as_tensor(index).long().cpu()
+        self.res[idx] = residuals.detach().float().cpu()
+        self.have[idx] = True
+
+    def predicted_share(self) -> float:
+        """Share of the lookups that found a prediction (the rest got the prior)."""
+        return self.hits / max(self.lookups, 1)
 
 
 class FrozenFeatures:
@@ -436,7 +489,8 @@ class SyntheticDemos(Dataset):
                 "command": torch.tensor(4), "command_past": torch.tensor(4),
                 "waypoints": wp, "path": path, "waypoints_past": wp.clone(), "path_past": path.clone(),
                 "mask": mask, "buckets": torch.from_numpy(self.bucket_flags[i].copy()),
-                "route": f"synthetic_{i % 4}", "tick": 20 * i, "tick_past": 20 * i - 10, "index": i}
+                "route": f"synthetic_{i % 4}", "tick": 20 * i, "tick_past": 20 * i - 10, "index": i,
+                "index_past": i}  # image_past is drawn from this sample itself
 
 
 __all__ = ["train", "pretrain_encoder", "TrainError", "CheckpointError", "SyntheticDemos", "lr_factor"]

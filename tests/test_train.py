@@ -53,6 +53,52 @@ def test_async_trains_from_the_pretrained_encoder_and_its_loss_falls(pretrained)
     agent.close()
 
 
+class _OtherExpertPlan(SyntheticDemos):
+    """The same samples with another expert plan of t - delta."""
+
+    def __getitem__(self, i):
+        d = super().__getitem__(i)
+        d["waypoints_past"] = d["waypoints_past"].flip(1) * 3.0 + 1.0
+        d["path_past"] = -d["path_past"]
+        return d
+
+
+def test_forecaster_conditions_on_its_own_past_predictions_not_the_experts_plan(pretrained, tmp_path):
+    _, enc = pretrained
+    curves = {}
+    for mode in ("predicted", "expert"):
+        for name, data in (("same", SyntheticDemos(32)), ("other", _OtherExpertPlan(32))):
+            out = tmp_path / f"{mode}_{name}"
+            train("async", data, out_dir=out, progress=False, seed=1, encoder_init=enc,
+                  config=_cfg("async", epochs=3, past_action=mode))
+            curves[mode, name] = _losses(out / "async.loss.csv")
+            run = json.loads((out / "async.config.json").read_text())["run"]
+            assert run["past_action"] == mode
+    # predicted: the expert's plan of t - delta never reaches the model
+    assert curves["predicted", "same"] == curves["predicted", "other"]
+    # expert: it does (so the comparison above can fail)
+    assert curves["expert", "same"] != curves["expert", "other"]
+    # the first steps read the prior, later ones the predictions made meanwhile
+    assert 0.2 < json.loads((tmp_path / "predicted_same" / "async.config.json").read_text())[
+        "run"]["past_action_predicted_share"] < 1.0
+
+
+def test_predicted_past_actions_replace_the_prior_once_made():
+    from eta_bench.agents.models import prior_residuals
+    from eta_bench.train import PastActions
+
+    past = PastActions(4)
+    batch = {"index": torch.tensor([0, 1]), "index_past": torch.tensor([0, 0]),
+             "speed_past": torch.tensor([2.0, 4.0])}
+    assert torch.equal(past.lookup(batch), prior_residuals(torch.tensor([2.0, 4.0])))
+    made = torch.randn(2, 30, 2)
+    past.store(torch.tensor([0, 3]), made)
+    got = past.lookup({"index": torch.tensor([1, 2]), "index_past": torch.tensor([3, 2]),
+                       "speed_past": torch.tensor([1.0, 1.0])})
+    assert torch.equal(got[0], made[1]) and torch.equal(got[1], prior_residuals(torch.tensor([1.0]))[0])
+    assert past.predicted_share() == 1 / 4
+
+
 def test_same_seed_same_loss_curve(tmp_path):
     curves = []
     for run in range(2):

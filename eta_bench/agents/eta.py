@@ -22,9 +22,8 @@ from torch import nn
 from eta_bench.agents import control
 from eta_bench.agents.base import Agent, AgentError, register_agent
 from eta_bench.agents.large_worker import LargeEncoderProcess, pick_cached, select_batch
-from eta_bench.agents.models import (N_PATH, N_WAYPOINTS, ActionConfig, EncoderConfig, EtaModel,
-                                     ForecastConfig, MlpModel, ModelConfig, action_to_residuals,
-                                     n_params, residuals_to_action)
+from eta_bench.agents.models import (WAYPOINT_DT, ActionConfig, EncoderConfig, EtaModel, ForecastConfig,
+                                     MlpModel, ModelConfig, n_params, prior_residuals, residuals_to_action)
 from eta_bench.record import DT
 from eta_bench.sim.env import Observation
 
@@ -32,7 +31,6 @@ AGENTS_DIR = Path(__file__).resolve().parents[2] / "agents"  # configs and check
 CHECKPOINTS_ENV = "ETA_BENCH_CHECKPOINTS"  # another folder to load the variants' checkpoints from
 PRETRAINED = "encoder_pretrained.pt"  # the one large encoder every variant starts from
 WARMUP_TICKS = 10  # ticks after reset left out of the latency figures
-WAYPOINT_DT = 0.5  # [s] between predicted waypoints
 CHECKPOINT_FORMAT = 2  # 2: compact (frozen encoder tensors by reference to encoder_pretrained.pt); 1: self-contained
 CHECKPOINT_FORMAT_SELF_CONTAINED = 1
 
@@ -107,11 +105,17 @@ class TrainConfig:
     cache_gb: float = 4.0  # [GB] cap of the frozen f_large feature cache (finetune_small runs)
     max_minutes: float = 45.0  # [min] wall-clock cap of one training run (0: none)
     sampler: str = "balanced"  # bucket weighting (eta_bench.data.buckets.frame_weights): balanced | max
+    past_action: str = "predicted"  # what f_forecast reads as the action of t - delta: "predicted",
+    #   the model's own prediction for that frame (the paper's conditioning, and what the agent has
+    #   at test time), or "expert", the expert's plan of t - delta (a shortcut: that plan already
+    #   holds most of the future trajectory, which the agent never has at test time)
 
     def __post_init__(self):
         for f in ("epochs", "batch_size", "feature_phases"):
             if getattr(self, f) < 1:
                 raise ValueError(f"train.{f} must be >= 1, got {getattr(self, f)}")
+        if self.past_action not in ("predicted", "expert"):
+            raise ValueError(f"train.past_action must be predicted or expert, got {self.past_action!r}")
         if self.sampler not in ("balanced", "max"):
             raise ValueError(f"train.sampler must be balanced or max, got {self.sampler!r}")
         if self.lr <= 0 or self.lr_encoder < 0:
@@ -879,14 +883,8 @@ class EtaAgent(LearnedAgent):
 
     @staticmethod
     def _prior(speed: torch.Tensor, tp: torch.Tensor):
-        """Conditioning of a frame without a predicted action (the first tick): straight ahead
-        at the current speed."""
-        v = float(speed[0])
-        wp = torch.zeros(1, N_WAYPOINTS, 2)
-        wp[0, :, 0] = v * WAYPOINT_DT * torch.arange(1, N_WAYPOINTS + 1)
-        path = torch.zeros(1, N_PATH, 2)
-        path[0, :, 0] = torch.arange(N_PATH, dtype=torch.float32) + 2.5
-        return action_to_residuals(wp, path), speed, tp
+        """Conditioning of a frame without a predicted action (the first tick)."""
+        return prior_residuals(speed), speed, tp
 
 
 class MlpAgent(LearnedAgent):

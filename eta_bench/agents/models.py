@@ -11,6 +11,7 @@ from torch import nn
 
 N_WAYPOINTS = 10  # future positions, 0.5 s apart
 N_PATH = 20  # path points, 1 m apart
+WAYPOINT_DT = 0.5  # [s] between predicted waypoints
 POS_SCALE = 10.0  # [m] positions are divided by this before they enter a network
 SPEED_SCALE = 10.0  # [m/s]
 IMAGE_MEAN, IMAGE_STD = 0.45, 0.25  # uint8 frames / 255 are normalised with these
@@ -206,6 +207,18 @@ def residuals_to_action(res: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return res[:, :N_WAYPOINTS].cumsum(1), res[:, N_WAYPOINTS:].cumsum(1)
 
 
+def prior_residuals(speed: torch.Tensor) -> torch.Tensor:
+    """The conditioning of a frame that has no predicted action yet (a route's first tick, or a
+    training frame whose t - delta prediction does not exist yet): straight ahead at the current
+    speed. speed (B,) [m/s] -> residuals (B, 30, 2)."""
+    v = speed.float().reshape(-1)
+    wp = torch.zeros(len(v), N_WAYPOINTS, 2)
+    wp[:, :, 0] = v[:, None] * WAYPOINT_DT * torch.arange(1, N_WAYPOINTS + 1)
+    path = torch.zeros(len(v), N_PATH, 2)
+    path[:, :, 0] = torch.arange(N_PATH, dtype=torch.float32) + 2.5
+    return action_to_residuals(wp, path)
+
+
 def conditioning(speed: torch.Tensor, target_points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Scaled speed (B, 1) and target points (B, 2, 2)."""
     return speed.float().reshape(-1, 1) / SPEED_SCALE, target_points.float().reshape(-1, 2, 2) / POS_SCALE
@@ -347,8 +360,10 @@ class EtaModel(nn.Module):
         return self.pool(tokens) if tokens.shape[1] == self.grid[0] * self.grid[1] else tokens
 
     def losses(self, batch: dict, forecast_weight: float = 0.5, mask_weight: float = 1 / 16,
-               features: str | None = None, large_fn=None, small_fn=None) -> dict[str, torch.Tensor]:
-        """Weighted losses of one batch; "loss" is their sum. `features` overrides the config's
+               features: str | None = None, large_fn=None, small_fn=None,
+               predictions: dict | None = None) -> dict[str, torch.Tensor]:
+        """Weighted losses of one batch; "loss" is their sum. predictions, when given, receives the
+        batch's predicted residuals (detached) under "residuals". `features` overrides the config's
         (the test-time swap of variant F). large_fn(images, batch, which) -> tokens replaces
         f_large (a frozen encoder's feature cache; which is "image" or "image_past"); it may
         return patch tokens or pooled ones. small_fn does the same for f_small (patch tokens)."""
@@ -366,7 +381,11 @@ class EtaModel(nn.Module):
             visual.append(self.pool_any(tokens["large"]))
         if feats in ("async", "forecast"):
             past = self.pool_any(large("image_past"))
-            action_past = action_to_residuals(batch["waypoints_past"].float(), batch["path_past"].float())
+            # The action predicted at t - delta (batch["action_past"], given by the training loop)
+            # or, without it, the expert's plan of t - delta.
+            action_past = batch.get("action_past")
+            if action_past is None:
+                action_past = action_to_residuals(batch["waypoints_past"].float(), batch["path_past"].float())
             fc = self.forecast(past, action_past, batch["speed_past"], batch["target_points_past"])
             tokens["forecast"] = fc
             visual.append(fc)
@@ -379,6 +398,8 @@ class EtaModel(nn.Module):
                                else small_fn(batch.get("image"), batch, "image"))
             visual.append(self.pool_any(tokens["small"]))
         res, q = self.decode(visual, batch["speed"], batch["target_points"])
+        if predictions is not None:
+            predictions["residuals"] = res.detach()
         target_res = action_to_residuals(batch["waypoints"].float(), batch["path"].float())
         out["waypoints"] = F.l1_loss(res[:, :N_WAYPOINTS], target_res[:, :N_WAYPOINTS])
         out["path"] = F.l1_loss(res[:, N_WAYPOINTS:], target_res[:, N_WAYPOINTS:])
