@@ -118,9 +118,7 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, tc.warmup_steps, cycle, tc.min_lr_ratio))
 
     # --- f_forecast's conditioning: the action predicted at t - delta -----------------------------
-    past = None
-    if cfg.kind == "eta" and model.forecaster is not None and tc.past_action == "predicted":
-        past = PastActions(len(ds))
+    past = PastActions(len(ds)) if model_uses_forecast(cfg, model) and tc.past_action == "predicted" else None
 
     # --- loop -----------------------------------------------------------------------------------
     rows: list[dict] = []
@@ -189,6 +187,7 @@ def pretrain_encoder(data_dir, epochs: int | None = None, device: str = "cpu", o
 
 
 def model_uses_forecast(cfg: AgentConfig, model) -> bool:
+    """Whether the variant has f_forecast (and so a conditioning on the action of t - delta)."""
     return cfg.kind == "eta" and getattr(model, "forecaster", None) is not None
 
 
