@@ -408,17 +408,18 @@ def plot_ds_vs_latency(rows: Sequence[Mapping], path: str | os.PathLike) -> Path
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(5.0, 3.6), dpi=150)
+    fig = Figure(figsize=(6.4, 3.6), dpi=150)
     FigureCanvasAgg(fig)  # Agg canvas without pyplot: no global backend switch
     ax = fig.add_subplot(1, 1, 1)
     pts = [r for r in rows
            if r.get("latency_ms") is not None and r.get("driving_score") is not None]
-    for r in pts:
+    for i, r in enumerate(pts):  # a legend, not labels by the points: close points stay legible
         ax.errorbar(r["latency_ms"], r["driving_score"], xerr=r["std"].get("latency_ms") or 0.0,
-                    yerr=r["std"].get("driving_score") or 0.0, fmt="o", capsize=3)
-        ax.annotate(r["agent"], (r["latency_ms"], r["driving_score"]),
-                    textcoords="offset points", xytext=(4, 4), fontsize=7)
-    if not pts:
+                    yerr=r["std"].get("driving_score") or 0.0, fmt="osD^v"[i // 10 % 5],
+                    capsize=3, label=r["agent"])
+    if pts:
+        ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
+    else:
         ax.text(0.5, 0.5, "no rows with latency", ha="center", va="center",
                 transform=ax.transAxes)
     ax.set_xlabel("Latency [ms]")
