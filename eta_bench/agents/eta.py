@@ -23,7 +23,8 @@ from eta_bench.agents import control
 from eta_bench.agents.base import Agent, AgentError, register_agent
 from eta_bench.agents.large_worker import LargeEncoderProcess, pick_cached, select_batch
 from eta_bench.agents.models import (WAYPOINT_DT, ActionConfig, EncoderConfig, EtaModel, ForecastConfig,
-                                     MlpModel, ModelConfig, n_params, prior_residuals, residuals_to_action)
+                                     MlpModel, ModelConfig, n_params, prior_residuals, residuals_to_action,
+                                     traced)
 from eta_bench.record import DT
 from eta_bench.sim.env import Observation
 
@@ -161,6 +162,8 @@ class RuntimeConfig:
     #   interpreter, so no GIL shared with the critical path) or "thread" (a worker thread)
     wait_for_past: bool = True  # wait (off the latency clock) for f_large(t - delta) when the
     #   simulator outruns the worker; False: use the newest encoded older frame (stale_ticks)
+    jit: bool = True  # run the encoders, forecaster and action model as TorchScript traces
+    #   (models.traced: bit-identical outputs, less Python per tick); False: eager modules
 
     def __post_init__(self):
         if self.large_worker not in ("process", "thread"):
@@ -767,13 +770,16 @@ class EtaAgent(LearnedAgent):
     def __init__(self, cfg: AgentConfig, checkpoint: str | Path | bool | None = None):
         super().__init__(cfg, checkpoint)
         m = self.model
-        self.large = CallRecorder(m.large) if m.large is not None else None
         rt = cfg.runtime
+        # The inference pieces, traced where runtime.jit (same outputs, bit for bit).
+        small, large, self._forecast, self._action = self._inference_parts(rt.jit)
+        self._small = small
+        self.large = CallRecorder(large) if large is not None else None
         self.engine = None
         if cfg.is_async and rt.large_worker == "process":
             e = cfg.model.encoder
             self.engine = LargeEncoderProcess(m.large, m.grid, (3, e.height, e.width), rt.max_batch,
-                                              rt.large_threads, rt.large_nice)
+                                              rt.large_threads, rt.large_nice, jit=rt.jit)
         elif cfg.is_async:
             self.engine = LargeEncoderEngine(lambda x: m.pool(self.large(x)), rt.max_batch,
                                              rt.large_threads, rt.large_nice)
@@ -783,6 +789,35 @@ class EtaAgent(LearnedAgent):
         self.waited_ticks = 0  # ticks that waited for f_large(t - delta) (left out of the latency)
         self._first_key: int | None = None  # [ms] the route's first frame
         self.last_feature_key: int | None = None  # [ms] frame time of the f_large features used
+
+    def _inference_parts(self, jit: bool) -> tuple:
+        """(f_small, f_large, f_forecast, f_action) as called in act(), each traced for inference
+        (models.traced) when `jit`, on an example of the shapes act() passes; None where the
+        variant has no such part."""
+        m, e, feats = self.model, self.cfg.model.encoder, self._features()
+        fit = traced if jit else (lambda module, *example: module)
+        g = torch.Generator().manual_seed(0)
+        img = torch.randint(0, 256, (1, 3, e.height, e.width), dtype=torch.uint8, generator=g)
+        speed, tp = torch.tensor([5.0]), torch.tensor([[[10.0, 0.5], [30.0, 1.0]]])
+        small = fit(m.small, img) if m.small is not None else None
+        large = fit(m.large, img) if m.large is not None else None
+        visual, forecast = [], None
+        if m.forecaster is not None:
+            with torch.inference_mode():
+                past = m.pool(m.large(img))
+            forecast = fit(m.forecaster, past, prior_residuals(speed), speed, tp)
+        with torch.inference_mode():
+            if m.forecaster is not None and self.cfg.is_async:
+                visual.append(m.forecaster(past, prior_residuals(speed), speed, tp))
+            elif feats in ("large", "gt"):
+                visual.append(m.pool(m.large(img)))
+            if feats in ("small", "async", "gt"):
+                visual.append(m.pool(m.small(img)))
+        return small, large, forecast, fit(m.action, visual, speed, tp)
+
+    def _features(self) -> str:
+        """What act() feeds the action model: ModelConfig.features, or "gt" for F at test."""
+        return self.cfg.model.features if self.cfg.test_features != "gt" else "gt"
 
     def reset(self, route=None) -> None:
         super().reset(route)
@@ -830,7 +865,7 @@ class EtaAgent(LearnedAgent):
         m, cfg = self.model, self.cfg
         img, speed, tp = _inputs(obs)
         key = int(round(obs.time * 1000.0))
-        feats = cfg.model.features if cfg.test_features != "gt" else "gt"
+        feats = self._features()
         visual = []
         submitted = False
         if self.engine is not None:
@@ -861,12 +896,12 @@ class EtaAgent(LearnedAgent):
             if k != want and want >= 0:
                 self.stale_ticks += 1
             res_p, speed_p, tp_p = self._history.get(k) or self._prior(speed, tp)
-            visual.append(m.forecast(past, res_p, speed_p, tp_p))
+            visual.append(self._forecast(past, res_p, speed_p, tp_p))
         elif feats in ("large", "gt"):
             visual.append(m.pool(self.large(img[None])))
         if feats in ("small", "async", "gt"):
-            visual.append(m.pool(m.encode_small(img[None])))
-        res, _ = m.decode(visual, speed, tp)
+            visual.append(m.pool(self._small(img[None])))
+        res, _ = self._action(visual, speed, tp)
         if self.engine is not None:
             self._history[key] = (res, speed, tp)
             for old in [h for h in self._history if h < key - 2000 * cfg.runtime.delta]:

@@ -72,10 +72,12 @@ class LargeEncoderProcess:
     Frames go to the child through a ring of shared-memory slots plus a 40-byte message each, so
     submit() is a copy and a small write, with no helper thread to contend with the critical path.
     Results are drained by the caller's thread inside poll()/lookup()/wait_key()/wait_any().
+    jit: the child runs f_large as a TorchScript trace (models.traced: bit-identical features).
     """
 
     def __init__(self, encoder: torch.nn.Module, grid: tuple[int, int], frame_shape: tuple[int, ...],
-                 max_batch: int = 8, threads: int = 1, nice: int = 0, start_timeout: float = 120.0):
+                 max_batch: int = 8, threads: int = 1, nice: int = 0, start_timeout: float = 120.0,
+                 jit: bool = True):
         self.max_batch = max_batch
         self._cache: dict[int, torch.Tensor] = {}
         self._want = -math.inf
@@ -110,7 +112,7 @@ class LargeEncoderProcess:
             init = {"encoder": dataclasses.asdict(encoder.cfg), "depth": len(encoder.blocks),
                     "state": {k: v.detach().cpu().numpy() for k, v in encoder.state_dict().items()},
                     "grid": tuple(grid), "threads": threads, "max_batch": max_batch, "nice": nice,
-                    "ring": ring_path, "shape": self.shape}
+                    "ring": ring_path, "shape": self.shape, "jit": jit}
             self._out.send_bytes(pickle.dumps(init, protocol=pickle.HIGHEST_PROTOCOL))
             if not self._in.poll(start_timeout):
                 raise RuntimeError(f"f_large worker process did not start in {start_timeout:.0f} s")
@@ -224,7 +226,7 @@ class LargeEncoderProcess:
 def _child(inp: Connection, out: Connection) -> None:
     init = pickle.loads(inp.recv_bytes())
     try:
-        from eta_bench.agents.models import EncoderConfig, ViT, pool2x2
+        from eta_bench.agents.models import EncoderConfig, ViT, pool2x2, traced
 
         torch.set_num_threads(int(init["threads"]))
         if init.get("nice") and hasattr(os, "nice"):
@@ -232,6 +234,9 @@ def _child(inp: Connection, out: Connection) -> None:
         vit = ViT(EncoderConfig(**init["encoder"]), depth=init["depth"]).eval()
         vit.load_state_dict({k: torch.from_numpy(v) for k, v in init["state"].items()})
         grid, max_batch, shape = tuple(init["grid"]), int(init["max_batch"]), tuple(init["shape"])
+        if init.get("jit"):
+            g = torch.Generator().manual_seed(0)
+            vit = traced(vit, torch.randint(0, 256, (1, *shape), dtype=torch.uint8, generator=g))
         slot = _SEQ.size + int(np.prod(shape))
         with open(init["ring"], "r+b") as f:
             ring = mmap.mmap(f.fileno(), SLOTS * slot)

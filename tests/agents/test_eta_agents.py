@@ -181,6 +181,26 @@ def test_process_and_thread_workers_drive_identically():
     assert np.array_equal(ctrls["thread"], ctrls["process"])
 
 
+@pytest.mark.parametrize("name", [n for n in eta.VARIANTS if n != "mlp"])
+def test_traced_inference_drives_bit_identically_to_eager(name):
+    ctrls = {}
+    for jit in (False, True):
+        torch.manual_seed(0)  # the same untrained weights both times
+        cfg = tiny(eta.load_config(name))
+        cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, jit=jit))
+        agent = make_agent(name, cfg, checkpoint=False)
+        agent.reset(None)
+        try:
+            parts = [p for p in (agent._small, agent.large and agent.large.module, agent._forecast, agent._action)
+                     if p is not None]
+            # jit: every part really is a trace (no silent fall-back); off: none is
+            assert all(isinstance(p, torch.jit.ScriptModule) == jit for p in parts)
+            ctrls[jit] = np.array([agent.act(obs) for obs in eta.synthetic_observations(25)])
+        finally:
+            agent.close()
+    assert np.array_equal(ctrls[False], ctrls[True])
+
+
 def _vit_engine(max_batch=8):
     cfg = eta.load_config("async").model.encoder  # full size: an encode takes milliseconds
     vit = ViT(cfg).eval()

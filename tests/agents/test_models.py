@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from eta_bench.agents.models import (ActionConfig, EncoderConfig, EtaModel, ForecastConfig, Forecaster,
-                                     ModelConfig, ViT, action_to_residuals, pool2x2, residuals_to_action)
+                                     ModelConfig, ViT, action_to_residuals, pool2x2, residuals_to_action,
+                                     traced)
 from eta_bench.train import SyntheticDemos
 
 TINY_ENC = EncoderConfig(dim=32, depth=6, heads=2)
@@ -93,3 +94,35 @@ def test_config_checks_mask_tokens_exist():
         ModelConfig(features="small", mask_on="large")
     with pytest.raises(ValueError, match="multiple of 3"):
         dataclasses.replace(TINY_ENC, depth=7)
+
+
+def test_traced_encoder_is_bit_identical_at_every_batch_size():
+    vit = ViT(TINY_ENC).eval()
+    fast = traced(vit, _images(1))
+    assert isinstance(fast, torch.jit.ScriptModule)
+    with torch.inference_mode():
+        for n in (1, 2, 3, 8):  # the f_large worker batches up to max_batch frames
+            x = _images(n, seed=n)
+            assert torch.equal(fast(x), vit(x))
+
+
+class _Counting(torch.nn.Module):
+    """Output depends on Python state that a trace would freeze."""
+
+    def __init__(self):
+        super().__init__()
+        self.calls = 0
+
+    def forward(self, x):
+        self.calls += 1
+        return x + self.calls
+
+
+class _NotTraceable(torch.nn.Module):
+    def forward(self, x):
+        return {"not": "a tensor"}
+
+
+@pytest.mark.parametrize("module", [_Counting(), _NotTraceable()])
+def test_traced_falls_back_to_the_module_itself(module):
+    assert traced(module, torch.zeros(2)) is module
