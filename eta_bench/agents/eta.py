@@ -815,6 +815,11 @@ class EtaAgent(LearnedAgent):
                 visual.append(m.pool(m.small(img)))
         return small, large, forecast, fit(m.action, visual, speed, tp)
 
+    def _parts(self) -> list[nn.Module]:
+        """The inference parts act() calls in this process."""
+        return [p for p in (self._small, self.large and self.large.module, self._forecast, self._action)
+                if p is not None]
+
     def _features(self) -> str:
         """What act() feeds the action model: ModelConfig.features, or "gt" for F at test."""
         return self.cfg.model.features if self.cfg.test_features != "gt" else "gt"
@@ -847,6 +852,7 @@ class EtaAgent(LearnedAgent):
 
     def info(self) -> dict:
         d = super().info()
+        d["jit"] = all(isinstance(p, torch.jit.ScriptModule) for p in self._parts())
         d["stale_ticks"] = self.stale_ticks
         d["waited_ticks"] = self.waited_ticks
         d["waited_ms_total"] = self.waited_ms
@@ -1015,7 +1021,8 @@ def _bench_row(agent: LearnedAgent) -> dict:
             "latency_ms_p95": info["latency_ms_p95"], "cpu_ms_median": info["cpu_ms_median"],
             "large_encoder_frames_per_s": info["large_encoder_frames_per_s"],
             "mode": info["mode"], "weights": "trained" if info["weights"] != "untrained" else "untrained",
-            "params": n_params(agent.model), "stale_ticks": info.get("stale_ticks", 0)}
+            "params": n_params(agent.model), "stale_ticks": info.get("stale_ticks", 0),
+            "jit": info.get("jit", False)}
 
 
 def model_sizes(config_dir: str | Path | None = None) -> dict[str, dict]:

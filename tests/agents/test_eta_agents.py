@@ -191,10 +191,9 @@ def test_traced_inference_drives_bit_identically_to_eager(name):
         agent = make_agent(name, cfg, checkpoint=False)
         agent.reset(None)
         try:
-            parts = [p for p in (agent._small, agent.large and agent.large.module, agent._forecast, agent._action)
-                     if p is not None]
             # jit: every part really is a trace (no silent fall-back); off: none is
-            assert all(isinstance(p, torch.jit.ScriptModule) == jit for p in parts)
+            assert all(isinstance(p, torch.jit.ScriptModule) == jit for p in agent._parts())
+            assert agent.info()["jit"] == jit
             ctrls[jit] = np.array([agent.act(obs) for obs in eta.synthetic_observations(25)])
         finally:
             agent.close()
