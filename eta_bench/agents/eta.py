@@ -771,9 +771,11 @@ class EtaAgent(LearnedAgent):
         super().__init__(cfg, checkpoint)
         m = self.model
         rt = cfg.runtime
-        # The inference pieces, traced where runtime.jit (same outputs, bit for bit).
-        small, large, self._forecast, self._action = self._inference_parts(rt.jit)
-        self._small = small
+        # The inference parts act() calls, traced where runtime.jit (same outputs, bit for bit).
+        parts = self._inference_parts(rt.jit)
+        self._parts = list(parts.values())
+        self._small, self._forecast, self._action = parts.get("small"), parts.get("forecast"), parts["action"]
+        large = parts.get("large", m.large)  # the process worker runs its own copy of f_large
         self.large = CallRecorder(large) if large is not None else None
         self.engine = None
         if cfg.is_async and rt.large_worker == "process":
@@ -790,35 +792,31 @@ class EtaAgent(LearnedAgent):
         self._first_key: int | None = None  # [ms] the route's first frame
         self.last_feature_key: int | None = None  # [ms] frame time of the f_large features used
 
-    def _inference_parts(self, jit: bool) -> tuple:
-        """(f_small, f_large, f_forecast, f_action) as called in act(), each traced for inference
-        (models.traced) when `jit`, on an example of the shapes act() passes; None where the
-        variant has no such part."""
-        m, e, feats = self.model, self.cfg.model.encoder, self._features()
+    def _inference_parts(self, jit: bool) -> dict[str, nn.Module]:
+        """The parts act() calls in this process, by name ("small", "large", "forecast",
+        "action"), each traced for inference (models.traced) when `jit`, on an example of the
+        shapes act() passes."""
+        m, cfg, feats = self.model, self.cfg, self._features()
         fit = traced if jit else (lambda module, *example: module)
+        e = cfg.model.encoder
         g = torch.Generator().manual_seed(0)
         img = torch.randint(0, 256, (1, 3, e.height, e.width), dtype=torch.uint8, generator=g)
         speed, tp = torch.tensor([5.0]), torch.tensor([[[10.0, 0.5], [30.0, 1.0]]])
-        small = fit(m.small, img) if m.small is not None else None
-        large = fit(m.large, img) if m.large is not None else None
-        visual, forecast = [], None
-        if m.forecaster is not None:
-            with torch.inference_mode():
-                past = m.pool(m.large(img))
-            forecast = fit(m.forecaster, past, prior_residuals(speed), speed, tp)
+        parts, visual = {}, []
         with torch.inference_mode():
-            if m.forecaster is not None and self.cfg.is_async:
-                visual.append(m.forecaster(past, prior_residuals(speed), speed, tp))
+            if cfg.is_async:
+                past = (m.pool(m.large(img)), prior_residuals(speed), speed, tp)
+                parts["forecast"] = fit(m.forecaster, *past)
+                visual.append(m.forecaster(*past))
             elif feats in ("large", "gt"):
                 visual.append(m.pool(m.large(img)))
             if feats in ("small", "async", "gt"):
+                parts["small"] = fit(m.small, img)
                 visual.append(m.pool(m.small(img)))
-        return small, large, forecast, fit(m.action, visual, speed, tp)
-
-    def _parts(self) -> list[nn.Module]:
-        """The inference parts act() calls in this process."""
-        return [p for p in (self._small, self.large and self.large.module, self._forecast, self._action)
-                if p is not None]
+        if m.large is not None and (not cfg.is_async or cfg.runtime.large_worker == "thread"):
+            parts["large"] = fit(m.large, img)
+        parts["action"] = fit(m.action, visual, speed, tp)
+        return parts
 
     def _features(self) -> str:
         """What act() feeds the action model: ModelConfig.features, or "gt" for F at test."""
@@ -852,7 +850,7 @@ class EtaAgent(LearnedAgent):
 
     def info(self) -> dict:
         d = super().info()
-        d["jit"] = all(isinstance(p, torch.jit.ScriptModule) for p in self._parts())
+        d["jit"] = all(isinstance(p, torch.jit.ScriptModule) for p in self._parts)
         d["stale_ticks"] = self.stale_ticks
         d["waited_ticks"] = self.waited_ticks
         d["waited_ms_total"] = self.waited_ms

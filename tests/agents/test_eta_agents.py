@@ -192,7 +192,7 @@ def test_traced_inference_drives_bit_identically_to_eager(name):
         agent.reset(None)
         try:
             # jit: every part really is a trace (no silent fall-back); off: none is
-            assert all(isinstance(p, torch.jit.ScriptModule) == jit for p in agent._parts())
+            assert all(isinstance(p, torch.jit.ScriptModule) == jit for p in agent._parts)
             assert agent.info()["jit"] == jit
             ctrls[jit] = np.array([agent.act(obs) for obs in eta.synthetic_observations(25)])
         finally:
