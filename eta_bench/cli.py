@@ -130,6 +130,10 @@ def cmd_check(a) -> int:
 
     if not os.path.exists(a.results):
         raise UsageError(f"results not found: {a.results}")
+    if a.same_as:
+        return _check_same(a.results, a.same_as)
+    if not a.baseline:
+        raise UsageError("check needs --baseline (or --same-as)")
     if a.write_baseline:
         path = save_baseline(make_baseline([a.results], comfort_mode=a.comfort), a.baseline)
         print(f"baseline written: {path}")
@@ -138,6 +142,22 @@ def cmd_check(a) -> int:
     print(format_check_table(rows))
     print("regression check: " + ("PASS" if ok else "FAIL"))
     return 0 if ok else 1
+
+
+def _check_same(path: str, other: str) -> int:
+    from eta_bench.results import driving_differences, load_results
+
+    def load(p):
+        if not os.path.exists(p):
+            raise UsageError(f"results not found: {p}")
+        return load_results(os.path.join(p, "results.json") if os.path.isdir(p) else p)
+
+    n, differ = driving_differences(load(path), load(other))
+    if n == 0:
+        raise UsageError(f"{path} and {other} have no route in common")
+    print(f"{n} routes in both; driven differently: {len(differ)}" + (f" ({', '.join(differ[:5])}"
+          f"{', ...' if len(differ) > 5 else ''})" if differ else ""))
+    return 0 if not differ else 1
 
 
 # --- demonstrations ---------------------------------------------------------------------------------
@@ -274,7 +294,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("check", help="regression check of DS and ability scores against a baseline")
     c.add_argument("--results", required=True, help="results.json or run folder")
-    c.add_argument("--baseline", required=True, help="baseline JSON (results/baseline/...)")
+    c.add_argument("--baseline", help="baseline JSON (results/baseline/...)")
+    c.add_argument("--same-as", metavar="RESULTS",
+                   help="instead: check that every route both runs hold was driven the same "
+                        "(status, scores, infractions, route figures; not timings)")
     c.add_argument("--write-baseline", action="store_true", help="write the baseline from --results")
     c.add_argument("--comfort", choices=("b2d", "physical"), default="b2d")
     c.set_defaults(fn=cmd_check)

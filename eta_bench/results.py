@@ -170,6 +170,24 @@ def record_key(record: Mapping) -> tuple[str, int]:
     return parse_route_id(record["route_id"])
 
 
+def driving_differences(a: Mapping, b: Mapping) -> tuple[int, list[str]]:
+    """(routes both results hold, by record_key; save names of those among them that were driven
+    differently). Driving is everything a record says but how long it took on this machine: the
+    latency figures and the system time differ between any two runs of the same agent (the agent's
+    name and the version are left out too, so that two agents can be compared)."""
+    def driving(record: Mapping) -> dict:
+        meta = {k: v for k, v in (record.get("meta") or {}).items() if k != "duration_system"}
+        eta = {k: v for k, v in (record.get("eta_bench") or {}).items()
+               if k not in ("latency", "agent", "version")}
+        return {"status": record.get("status"), "scores": record.get("scores"),
+                "infractions": record.get("infractions"), "meta": meta, "eta_bench": eta}
+
+    mine = {record_key(r): r for r in a["_checkpoint"]["records"]}
+    common = [(k, r) for k, r in ((record_key(r), r) for r in b["_checkpoint"]["records"]) if k in mine]
+    return len(common), [r.get("save_name") or r["route_id"] for k, r in common
+                         if driving(mine[k]) != driving(r)]
+
+
 # --- the whole file -------------------------------------------------------------------------
 
 

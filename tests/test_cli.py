@@ -70,6 +70,19 @@ def test_check_against_own_baseline_passes(smoke_run, tmp_path):
     assert res.returncode == 0 and "PASS" in res.stdout
 
 
+def test_check_same_as_compares_the_driving_of_two_runs(smoke_run, tmp_path):
+    res = cli("check", "--results", smoke_run, "--same-as", smoke_run / "results.json")
+    assert res.returncode == 0 and "5 routes in both; driven differently: 0" in res.stdout
+    data = json.loads((smoke_run / "results.json").read_text())
+    rec = data["_checkpoint"]["records"][1]
+    rec["status"] = "Failed - Agent got blocked"
+    (tmp_path / "results.json").write_text(json.dumps(data))
+    res = cli("check", "--results", smoke_run, "--same-as", tmp_path)
+    assert res.returncode == 1 and f"driven differently: 1 ({rec['save_name']})" in res.stdout
+    one_line_error(cli("check", "--results", smoke_run, "--same-as", tmp_path / "nope.json"), "nope.json")
+    one_line_error(cli("check", "--results", smoke_run), "--baseline")
+
+
 def test_bench_sim_prints_the_figures():
     res = cli("bench", "sim", "--json", "--ticks", "60")
     assert res.returncode == 0, res.stderr

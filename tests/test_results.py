@@ -1,4 +1,5 @@
 """Tests of the leaderboard-format results file: records, atomic writes, resume, errors."""
+import dataclasses
 import json
 import math
 import os
@@ -166,3 +167,23 @@ def test_agent_setup_failure_is_a_record(tmp_path):
     assert rec["scores"]["score_composed"] == 0.0
     assert rec["eta_bench"]["comfort_b2d"] is None
     assert os.path.exists(tmp_path / rec["save_name"] / "metric_info.json")
+
+
+def _file(*logs):
+    data = R.new_results(suite="dev", n_routes=len(logs), agent="expert")
+    for log in logs:
+        data = R.add_record(data, R.make_record(log))
+    return data
+
+
+def test_driving_differences_ignore_timings_and_catch_driving():
+    a = _file(make_log("7"), make_log("8"))
+    timed = make_log("7")
+    timed = dataclasses.replace(timed, duration_system=9.9, agent="other",
+                                extra={"latency_ms": 99.0, "latency_mode": "off"})
+    crashed = make_log("8", events=[Event(5, EventKind.COLLISION_VEHICLE, 1.0, 2.0)])
+    b = _file(timed, crashed, make_log("9"))
+    n, differ = R.driving_differences(a, b)
+    assert n == 2  # route 9 is in one file only
+    assert differ == [R.make_record(crashed)["save_name"]]
+    assert R.driving_differences(a, a) == (2, [])
