@@ -310,8 +310,9 @@ class MaskHead(nn.Module):
 class EtaModel(nn.Module):
     """Encoders + forecaster + action model + mask head, wired per ModelConfig.features.
 
-    Training: `losses(batch, weights)`. Inference is split so that the agents can put f_large off the
-    critical path: `encode_large`, `encode_small`, `forecast`, `decode`.
+    Training: `losses(batch, weights)`, through `encode_large`, `encode_small`, `forecast`, `decode`.
+    The agents call the parts themselves (`large`, `small`, `forecaster`, `action`, each traced for
+    inference), so that f_large can run off the critical path.
     """
 
     def __init__(self, cfg: ModelConfig):
