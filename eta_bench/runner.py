@@ -1,6 +1,7 @@
 """The closed-loop runner: routes x seeds through an agent, isolated, resumable, in parallel."""
 from __future__ import annotations
 
+import collections
 import gzip
 import json
 import math
@@ -314,55 +315,86 @@ def iter_local(tasks: list[tuple[RouteSpec, int, str | None]], cfg: RunConfig, a
             yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED, why)
 
 
-def _ray_task(agent_spec: str, route_d: dict, seed_index: int, latency: str, video: str | None):
-    from eta_bench.agents.base import load_agent
+class _RayWorker:
+    """A Ray actor: loads the agent once, then drives the routes it is sent, as a local worker
+    does (an agent's set-up, its checkpoint, traces and f_large process, is paid once per
+    worker, not per route)."""
 
-    route = RouteSpec(**route_d)
-    try:
-        agent = load_agent(agent_spec)
-    except Exception as exc:
-        return _failed_log(route, seed_index, agent_spec, Termination.AGENT_SETUP_FAILED,
-                           _one_line(exc)).to_dict()
-    try:
-        return run_route(agent, route, seed_index, latency, video).to_dict()
-    finally:
-        _close(agent)
+    def __init__(self, agent_spec: str, latency: str):
+        from eta_bench.agents.base import load_agent
+
+        self.spec, self.latency = agent_spec, latency
+        try:
+            self.agent, self.err = load_agent(agent_spec), None
+        except Exception as exc:
+            self.agent, self.err = None, _one_line(exc)
+
+    def drive(self, route_d: dict, seed_index: int, video: str | None) -> dict:
+        route = RouteSpec(**route_d)
+        if self.agent is None:
+            return _failed_log(route, seed_index, self.spec, Termination.AGENT_SETUP_FAILED,
+                               self.err).to_dict()
+        return run_route(self.agent, route, seed_index, self.latency, video).to_dict()
+
+    def close(self) -> None:
+        if self.agent is not None:
+            _close(self.agent)
+            self.agent = None
+
+
+RAY_START_S = 120.0  # [s] allowed on top of --route-timeout for a worker's start and agent set-up
 
 
 def iter_ray(tasks, cfg: RunConfig, agent_name: str):
-    """The same routes as Ray tasks on the Ray cluster this process is connected to (or a local
-    one started here). A task past the wall-clock limit is cancelled and counts as crashed."""
+    """The same routes on the Ray cluster this process is connected to (or a local one started
+    here), spread over cfg.workers actors that each keep their agent. A route past the wall-clock
+    limit (plus RAY_START_S on an actor's first route) or whose actor died counts as crashed, and
+    its actor is replaced."""
     try:
         import ray
     except ImportError:
         raise RunError("--backend ray needs Ray: pip install 'eta-bench[ray]'") from None
     if not ray.is_initialized():
         ray.init(num_cpus=cfg.workers, include_dashboard=False, log_to_driver=False)
-    remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
-    pending = {}
-    for route, k, video in tasks:
-        ref = remote.remote(cfg.agent, route.to_dict(), k, cfg.latency, video)
-        pending[ref] = (route, k, None)
-    while pending:
-        done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
-        now = time.monotonic()
-        for ref, (route, k, started) in list(pending.items()):
-            if ref in done:
-                continue
-            if started is None:
-                pending[ref] = (route, k, now)  # counted from when the driver first waits on it
-            elif now - started > cfg.route_timeout + 60.0 * len(pending) / max(cfg.workers, 1):
-                ray.cancel(ref, force=True)
-                del pending[ref]
-                yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED,
-                                            "Ray task exceeded the wall-clock limit")
-        for ref in done:
-            route, k, _ = pending.pop(ref)
+    actor_cls = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(_RayWorker)
+    todo = collections.deque(tasks)
+    free = [actor_cls.remote(cfg.agent, cfg.latency) for _ in range(max(1, min(cfg.workers, len(todo))))]
+    running: dict = {}  # ref -> (actor, route, seed index, time sent)
+    warm: set[int] = set()  # id() of the actors that have driven a route (their start is behind them)
+    try:
+        while todo or running:
+            while todo and free:
+                actor = free.pop()
+                route, k, video = todo.popleft()
+                running[actor.drive.remote(route.to_dict(), k, video)] = (actor, route, k, time.monotonic())
+            done, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
+            for ref in done:
+                actor, route, k, _ = running.pop(ref)
+                try:
+                    log = EpisodeLog.from_dict(ray.get(ref))
+                    free.append(actor)
+                    warm.add(id(actor))
+                except Exception as exc:  # the actor died with the route
+                    log = _failed_log(route, k, agent_name, Termination.AGENT_CRASHED, _one_line(exc))
+                    ray.kill(actor)
+                    free.append(actor_cls.remote(cfg.agent, cfg.latency))
+                yield route, k, log
+            now = time.monotonic()
+            for ref, (actor, route, k, sent) in list(running.items()):
+                if now - sent > cfg.route_timeout + (0.0 if id(actor) in warm else RAY_START_S):
+                    del running[ref]
+                    ray.kill(actor)
+                    free.append(actor_cls.remote(cfg.agent, cfg.latency))
+                    yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED,
+                                                "Ray task exceeded the wall-clock limit")
+    finally:
+        for actor in free:
             try:
-                log = EpisodeLog.from_dict(ray.get(ref))
-            except Exception as exc:
-                log = _failed_log(route, k, agent_name, Termination.AGENT_CRASHED, _one_line(exc))
-            yield route, k, log
+                ray.get(actor.close.remote(), timeout=30)
+            except Exception:
+                pass
+        for actor in free + [v[0] for v in running.values()]:
+            ray.kill(actor)
 
 
 # --- the run ------------------------------------------------------------------------------------

@@ -1,4 +1,5 @@
-"""--backend ray against a real local Ray instance started here: same results as local."""
+"""--backend ray against a real local Ray instance started here: same results as local, and
+each worker loads its agent once."""
 from __future__ import annotations
 
 import pytest
@@ -9,7 +10,32 @@ from eta_bench.results import load_results, record_key  # noqa: E402
 from eta_bench.runner import RunConfig, run  # noqa: E402
 
 
+COUNTING_AGENT = """
+import os
+from pathlib import Path
+
+import numpy as np
+
+
+class CountingAgent:
+    name = "counting"
+    sensors = ()
+
+    def __init__(self):
+        with open(Path(__file__).with_suffix(".log"), "a") as f:
+            f.write(f"{os.getpid()}\\n")
+
+    def reset(self, route):
+        pass
+
+    def act(self, obs):
+        return np.array([0.3, 0.0])
+"""
+
+
 def test_ray_backend_matches_local(tmp_path):
+    agent_file = tmp_path / "counting_agent.py"
+    agent_file.write_text(COUNTING_AGENT)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         assert ray.is_initialized() and ray.cluster_resources().get("CPU") == 2
@@ -17,8 +43,15 @@ def test_ray_backend_matches_local(tmp_path):
         kw = dict(agent="cruise", suite="smoke", routes=routes, workers=2, progress=False)
         r = run(RunConfig(out=str(tmp_path / "ray"), backend="ray", **kw))
         loc = run(RunConfig(out=str(tmp_path / "local"), backend="local", **kw))
+        counted = run(RunConfig(out=str(tmp_path / "counted"), backend="ray",
+                                **{**kw, "agent": str(agent_file), "routes": ("0001", "0046", "0086", "0146")}))
     finally:
         ray.shutdown()
+    # 4 routes on 2 workers: each worker loaded the agent once (the driver loads it once more to
+    # check it before the run starts)
+    assert counted.done == 4
+    pids = agent_file.with_suffix(".log").read_text().split()
+    assert len(pids) == len(set(pids)) <= 3, pids
     a = {record_key(x): x for x in load_results(r.results)["_checkpoint"]["records"]}
     b = {record_key(x): x for x in load_results(loc.results)["_checkpoint"]["records"]}
     assert len(a) == 3 and a.keys() == b.keys()
