@@ -377,6 +377,7 @@ def iter_ray(tasks, cfg: RunConfig, agent_name: str):
                 except Exception as exc:  # the actor died with the route
                     log = _failed_log(route, k, agent_name, Termination.AGENT_CRASHED, _one_line(exc))
                     ray.kill(actor)
+                    warm.discard(id(actor))  # its id may pass to the replacement
                     free.append(actor_cls.remote(cfg.agent, cfg.latency))
                 yield route, k, log
             now = time.monotonic()
@@ -384,6 +385,7 @@ def iter_ray(tasks, cfg: RunConfig, agent_name: str):
                 if now - sent > cfg.route_timeout + (0.0 if id(actor) in warm else RAY_START_S):
                     del running[ref]
                     ray.kill(actor)
+                    warm.discard(id(actor))
                     free.append(actor_cls.remote(cfg.agent, cfg.latency))
                     yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED,
                                                 "Ray task exceeded the wall-clock limit")
