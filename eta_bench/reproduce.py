@@ -4,6 +4,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,18 +45,46 @@ def train_routes(suite: str, per_type: int) -> list[str] | None:
     return [r.route_id for r in load_suite(suite).routes if r.index < per_type]
 
 
+HEARTBEAT_S = 10.0  # [s] how often a running stage writes its wall time so far
+
+
 def _stage(out: Path, name: str, fn) -> None:
-    """Run a stage once: a marker file records that it finished."""
+    """Run a stage once: a marker file records that it finished, and its wall time over every
+    attempt. While it runs, <name>.partial holds the time so far (rewritten every HEARTBEAT_S and
+    when it stops), so an attempt that is killed or fails still counts when the stage resumes."""
+    from eta_bench.results import atomic_write_json
+
     mark = out / "stages" / f"{name}.done"
     if mark.exists():
         print(f"[reproduce] {name}: done before, skipped")
         return
-    t0 = time.perf_counter()
-    print(f"[reproduce] {name} ...")
-    fn()
     mark.parent.mkdir(parents=True, exist_ok=True)
-    mark.write_text(json.dumps({"wall_s": time.perf_counter() - t0}))
-    print(f"[reproduce] {name}: {time.perf_counter() - t0:.0f} s")
+    partial = mark.with_suffix(".partial")
+    before = json.loads(partial.read_text())["wall_s"] if partial.exists() else 0.0
+    t0 = time.perf_counter()
+
+    def so_far() -> float:
+        return before + time.perf_counter() - t0
+
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.wait(HEARTBEAT_S):
+            atomic_write_json(partial, {"wall_s": so_far()})
+
+    heart = threading.Thread(target=beat, name=f"reproduce-{name}", daemon=True)
+    print(f"[reproduce] {name} ..." + (f" (resumed after {before:.0f} s)" if before else ""))
+    heart.start()
+    try:
+        fn()
+    finally:
+        stop.set()
+        heart.join()
+        wall = so_far()
+        atomic_write_json(partial, {"wall_s": wall})
+    atomic_write_json(mark, {"wall_s": wall})
+    partial.unlink()
+    print(f"[reproduce] {name}: {wall:.0f} s")
 
 
 def reproduce(cfg: ReproduceConfig) -> Path:
