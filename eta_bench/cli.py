@@ -131,6 +131,8 @@ def cmd_check(a) -> int:
     if not os.path.exists(a.results):
         raise UsageError(f"results not found: {a.results}")
     if a.same_as:
+        if a.baseline or a.write_baseline:
+            raise UsageError("--same-as compares two runs; it takes no --baseline or --write-baseline")
         return _check_same(a.results, a.same_as)
     if not a.baseline:
         raise UsageError("check needs --baseline (or --same-as)")

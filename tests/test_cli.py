@@ -81,6 +81,8 @@ def test_check_same_as_compares_the_driving_of_two_runs(smoke_run, tmp_path):
     assert res.returncode == 1 and f"driven differently: 1 ({rec['save_name']})" in res.stdout
     one_line_error(cli("check", "--results", smoke_run, "--same-as", tmp_path / "nope.json"), "nope.json")
     one_line_error(cli("check", "--results", smoke_run), "--baseline")
+    one_line_error(cli("check", "--results", smoke_run, "--same-as", smoke_run, "--write-baseline"),
+                   "--same-as")
 
 
 def test_bench_sim_prints_the_figures():

@@ -447,7 +447,7 @@ class MlpModel(nn.Module):
 
 def traced(module: nn.Module, *example) -> nn.Module:
     """`module` as a TorchScript trace for inference: the same aten ops, without the Python that
-    dispatches them (a fifth to a third off a batch-1 pass on a CPU). The trace is run on `example`
+    dispatches them (15-35 % off a batch-1 pass on a CPU). The trace is run on `example`
     a few times (the executor specialises on its first runs) and must give bit-identical outputs;
     where it does not, or where tracing fails, `module` itself is returned, so results never depend
     on this choice. (torch.compile would fuse kernels and change the floating-point results.)"""
