@@ -12,6 +12,7 @@ from highway_env.road.road import Road
 from eta_bench.sim import actors as ac
 from eta_bench.sim import roads
 from eta_bench.sim import scene as sc
+from eta_bench.sim.traffic import BackgroundTraffic
 from eta_bench.record import DT
 
 LaneIndex = tuple[str, str, int]
@@ -221,6 +222,7 @@ class World:
         self._next_id = 1
         self.ego_progress = 0.0  # kept up to date by the event monitor
         self._ground_extra: list[sc.GroundPolygon] = []
+        self.background = BackgroundTraffic(self)  # Bench2Drive's BackgroundActivity (spec R1)
 
     # --- building -------------------------------------------------------------------------
 
