@@ -313,6 +313,25 @@ class World:
         """Run `action(world)` once the ego's route progress reaches s [m]."""
         self.add_trigger(lambda w: w.ego_progress >= s, action)
 
+    def when_arrival(self, point, tta: float, distance: float, action) -> None:
+        """Run `action(world)` once the ego's time to arrival at `point` (straight distance from
+        its centre over its speed) is below `tta` [s], or its distance below `distance` [m],
+        whichever comes first (Bench2Drive's InTimeToArrivalToLocation OR
+        InTriggerDistanceToLocation; a standing ego's time to arrival is infinite)."""
+        p = np.asarray(point, dtype=float)
+
+        def arrived(w: "World") -> bool:
+            d = float(np.linalg.norm(w.ego.position - p))
+            v = float(w.ego.speed)
+            return d < distance or (v > 0.001 and d / v < tta)
+
+        self.add_trigger(arrived, action)
+
+    def after(self, delay: float, action) -> None:
+        """Run `action(world)` once `delay` [s] of simulated time have passed from now."""
+        t = self.time + float(delay)
+        self.add_trigger(lambda w: w.time >= t - 1e-9, action)
+
     # --- queries --------------------------------------------------------------------------
 
     def light_state(self, light: TrafficLight) -> str:
