@@ -300,7 +300,13 @@ class World:
         roads.add_stop_line(self.layout, lane, s)
         return st
 
-    def add_flow(self, route: list[LaneIndex], speed: float, gap: float, **kw) -> Flow:
+    def add_flow(self, route: list[LaneIndex], speed: float, gap: float | None = None,
+                 source_dist_interval: tuple[float, float] | None = None, prefill: bool = False,
+                 **kw) -> Flow:
+        """A flow along `route` at `speed` [m/s]: by time headway `gap` [s], or (Bench2Drive's
+        ActorFlow) by a source distance interval [m]."""
+        if source_dist_interval is not None:
+            gap = float(np.mean(source_dist_interval)) / max(float(speed), 0.1)
         f = Flow(route=route, speed=speed, gap=gap, **kw)
         f.next_t = f.t0
         self.flows.append(f)
