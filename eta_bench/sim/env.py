@@ -11,9 +11,10 @@ from highway_env.envs.common.abstract import AbstractEnv
 from highway_env.envs.common.action import action_factory
 from highway_env.envs.common.observation import ObservationType
 
-from eta_bench.record import DT, TICK_HZ, TRACE_FIELDS, EpisodeLog, EventKind, Termination
+from eta_bench.metrics.reward import check_reward, score_so_far, tick_reward
+from eta_bench.record import DT, TICK_HZ, TRACE_FIELDS, EpisodeLog, Termination
 from eta_bench.sim.events import EventMonitor
-from eta_bench.sim.world import RouteSpec, World
+from eta_bench.sim.world import Command, RouteSpec, World
 
 ACC_RANGE = (-5.0, 5.0)  # [m/s2] control -1..1 maps to this (highway-env's ContinuousAction)
 STEER_RANGE = (-np.pi / 4, np.pi / 4)  # [rad]
@@ -61,6 +62,55 @@ class _CameraObservation(ObservationType):
         return self.env.render_camera()
 
 
+# The keys of the Dict observation (config "observation": {"type": "Dict", "keys": [...]}).
+DICT_OBSERVATION_KEYS = ("camera", "bev", "speed", "target_points", "command")
+
+
+class _DictObservation(ObservationType):
+    """Gymnasium observation: a Dict of some of the camera frame, the bird's-eye view, the ego's
+    speed [m/s], its two target points (ego frame, x forward, y right [m]) and the route command."""
+
+    def __init__(self, env, keys=("camera", "speed", "target_points"), **kwargs):
+        super().__init__(env)
+        keys = tuple(keys)
+        bad = [k for k in keys if k not in DICT_OBSERVATION_KEYS]
+        if bad or not keys:
+            raise ValueError(f"observation keys must be some of {', '.join(DICT_OBSERVATION_KEYS)}, "
+                             f"got {list(keys)!r}")
+        self.keys = keys
+
+    def space(self) -> spaces.Space:
+        cam, bev = self.env.camera.cfg, self.env.bev.cfg
+        every = {
+            "camera": spaces.Box(0, 255, (cam.height, cam.width, 3), dtype=np.uint8),
+            "bev": spaces.Box(0, 255, (bev.height, bev.width, 3), dtype=np.uint8),
+            "speed": spaces.Box(0.0, np.inf, (1,), dtype=np.float32),
+            "target_points": spaces.Box(-np.inf, np.inf, (2, 2), dtype=np.float32),
+            "command": spaces.Discrete(len(Command), start=int(min(Command))),
+        }
+        return spaces.Dict({k: every[k] for k in self.keys})
+
+    def observe(self) -> dict:
+        o = self.env.observation(sensors=self.keys)
+        out = {k: o.images[k] for k in ("camera", "bev") if k in self.keys}
+        if "speed" in self.keys:
+            out["speed"] = np.array([o.speed], dtype=np.float32)
+        if "target_points" in self.keys:
+            out["target_points"] = o.target_points.astype(np.float32)
+        if "command" in self.keys:
+            out["command"] = np.int64(o.command)
+        return out
+
+
+def _observation_type(env, config: dict) -> ObservationType:
+    kind = config.get("type") if isinstance(config, dict) else None
+    if kind == "Camera":
+        return _CameraObservation(env)
+    if kind == "Dict":
+        return _DictObservation(env, **{k: v for k, v in config.items() if k != "type"})
+    raise ValueError(f"observation type must be Camera or Dict, got {config!r}")
+
+
 class EtaEnv(AbstractEnv):
     """A route of one scenario type in highway-env at 20 Hz, driven by continuous controls.
 
@@ -92,11 +142,16 @@ class EtaEnv(AbstractEnv):
             "policy_frequency": TICK_HZ,
             "neighbour_vehicles_connected_lanes": True,
             "time_limit": None,  # [s] route timeout; None: derived from the route length
+            # {"type": "Camera"}: the camera frame; {"type": "Dict", "keys": [...]}: a Dict of
+            # some of DICT_OBSERVATION_KEYS
+            "observation": {"type": "Camera"},
+            "reward": "driving_score",  # one of metrics.reward.REWARDS
         })
         return cfg
 
     def define_spaces(self) -> None:
-        self.observation_type = _CameraObservation(self)
+        check_reward(self.config["reward"])
+        self.observation_type = _observation_type(self, self.config["observation"])
         self.action_type = action_factory(self, self.config["action"])
         self.observation_space = self.observation_type.space()
         self.action_space = self.action_type.space()
@@ -110,6 +165,8 @@ class EtaEnv(AbstractEnv):
     def _reset(self) -> None:
         self._create_road()
         self._create_vehicles()
+        self._score = score_so_far(self.episode_log("gym", live_trace=True))
+        self._tick_events = ()
 
     def _create_road(self) -> None:
         self.world = self.builder(dict(self.route_spec.params), self.np_random)
@@ -130,7 +187,18 @@ class EtaEnv(AbstractEnv):
         self._t_start = time.perf_counter()
 
     def _reward(self, action) -> float:
-        return 0.0
+        """The configured reward of the tick just driven (see metrics.reward)."""
+        before, self._score = self._score, score_so_far(self.episode_log("gym", live_trace=True))
+        return float(tick_reward(self.config["reward"], before, self._score, self._tick_events,
+                                 self.monitor.off_route))
+
+    def _info(self, obs, action=None) -> dict:
+        s = self._score
+        return {"events": [e.to_dict() for e in self._tick_events],
+                "driving_score": s.driving_score, "route_completion": s.route_completion,
+                "infraction_penalty": s.infraction_penalty, "progress": self.monitor.progress,
+                "termination": self.termination.value if self.termination else None,
+                "route_id": self.route_spec.route_id}
 
     def _is_terminated(self) -> bool:
         return self.termination is not None and self.termination != Termination.TICK_RUNTIME
@@ -142,14 +210,11 @@ class EtaEnv(AbstractEnv):
 
     def step(self, action):
         n_events = len(self.monitor.events)
-        progress0 = self.monitor.progress
         self.tick(action)
         obs = self.observation_type.observe()
-        new = self.monitor.events[n_events:]
-        reward = 0.1 * (self.monitor.progress - progress0) - sum(
-            1.0 for e in new if e.kind != EventKind.MIN_SPEED)
-        return obs, float(reward), self._is_terminated(), self._is_truncated(), {
-            "progress": self.monitor.progress, "events": [e.kind.value for e in new]}
+        self._tick_events = tuple(self.monitor.events[n_events:])
+        reward = self._reward(action)
+        return obs, reward, self._is_terminated(), self._is_truncated(), self._info(obs, action)
 
     def tick(self, action) -> Termination | None:
         """Advance one 20 Hz tick with a control (acceleration, steering) in [-1, 1]."""
@@ -226,12 +291,17 @@ class EtaEnv(AbstractEnv):
     # --- the record ---------------------------------------------------------------------------
 
     def episode_log(self, agent: str, termination: Termination | None = None,
-                    detail: str = "", extra: dict | None = None) -> EpisodeLog:
+                    detail: str = "", extra: dict | None = None,
+                    live_trace: bool = False) -> EpisodeLog:
+        """The run's record. `live_trace`: the trace's growing lists, not a copy, to score a run
+        in progress cheaply (the metrics convert only the fields they read)."""
         r = self.route_spec
         term = termination or self.termination or Termination.TICK_RUNTIME
+        trace = self._trace if live_trace else {
+            k: np.asarray(v, dtype=np.float64) for k, v in self._trace.items()}
         return EpisodeLog(
             route_id=r.route_id, scenario_type=r.type, scenario_index=r.index, town=r.town,
             weather=r.weather, seed=getattr(self, "episode_seed", r.seed), agent=agent, route_length=float(self.world.route.length),
-            termination=term, trace={k: np.asarray(v, dtype=np.float64) for k, v in self._trace.items()},
+            termination=term, trace=trace,
             events=tuple(self.monitor.events), junction_progress=self.world.junction_s,
             duration_system=time.perf_counter() - self._t_start, detail=detail, extra=extra or {})
