@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -41,6 +42,27 @@ class Observation:
     route: object  # the RoutePath (the global plan, as CARLA hands to agents)
     images: dict = field(default_factory=dict)  # sensor name -> (H, W, 3) uint8
     world: World | None = None  # privileged state, only for agents that ask for it
+
+
+class _LiveTrace(Mapping):
+    """A trace in progress (name -> list) read as float64 arrays, each made once, when first read."""
+
+    def __init__(self, lists: dict):
+        self._lists, self._arrays = lists, {}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._arrays:
+            self._arrays[name] = np.asarray(self._lists[name], dtype=np.float64)
+        return self._arrays[name]
+
+    def __contains__(self, name) -> bool:
+        return name in self._lists
+
+    def __iter__(self):
+        return iter(self._lists)
+
+    def __len__(self) -> int:
+        return len(self._lists)
 
 
 def to_ego_frame(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -293,11 +315,11 @@ class EtaEnv(AbstractEnv):
     def episode_log(self, agent: str, termination: Termination | None = None,
                     detail: str = "", extra: dict | None = None,
                     live_trace: bool = False) -> EpisodeLog:
-        """The run's record. `live_trace`: the trace's growing lists, not a copy, to score a run
-        in progress cheaply (the metrics convert only the fields they read)."""
+        """The run's record. `live_trace`: a view of the growing trace that converts a field only
+        when read, to score a run in progress every tick without copying all of it."""
         r = self.route_spec
         term = termination or self.termination or Termination.TICK_RUNTIME
-        trace = self._trace if live_trace else {
+        trace = _LiveTrace(self._trace) if live_trace else {
             k: np.asarray(v, dtype=np.float64) for k, v in self._trace.items()}
         return EpisodeLog(
             route_id=r.route_id, scenario_type=r.type, scenario_index=r.index, town=r.town,
