@@ -173,3 +173,22 @@ def test_vector_example_runs_and_is_deterministic_per_seed():
     assert first != other
     for r in first:
         assert r["return"] == pytest.approx(r["driving_score"], abs=1e-9)
+
+
+@pytest.mark.slow
+def test_readme_example_runs_and_matches_the_examples_file():
+    import re
+
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        import gym_vector
+    finally:
+        sys.path.pop(0)
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("## Gymnasium environments"):]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    out = _python(code)
+    assert out.returncode == 0, out.stderr
+    printed = re.search(r"returns \(each the DS of its route\): \[(.*)\]", out.stdout).group(1)
+    assert [float(v) for v in printed.split()] == pytest.approx(
+        [r["return"] for r in gym_vector.main(seed=0)], abs=1e-6)
