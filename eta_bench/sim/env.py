@@ -92,7 +92,7 @@ class _DictObservation(ObservationType):
     """Gymnasium observation: a Dict of some of the camera frame, the bird's-eye view, the ego's
     speed [m/s], its two target points (ego frame, x forward, y right [m]) and the route command."""
 
-    def __init__(self, env, keys=("camera", "speed", "target_points"), **kwargs):
+    def __init__(self, env, keys=("camera", "speed", "target_points")):
         super().__init__(env)
         keys = tuple(keys)
         bad = [k for k in keys if k not in DICT_OBSERVATION_KEYS]
@@ -129,7 +129,10 @@ def _observation_type(env, config: dict) -> ObservationType:
     if kind == "Camera":
         return _CameraObservation(env)
     if kind == "Dict":
-        return _DictObservation(env, **{k: v for k, v in config.items() if k != "type"})
+        unknown = sorted(set(config) - {"type", "keys"})
+        if unknown:
+            raise ValueError(f"observation config: unknown field {unknown[0]!r} (known: type, keys)")
+        return _DictObservation(env, config.get("keys", ("camera", "speed", "target_points")))
     raise ValueError(f"observation type must be Camera or Dict, got {config!r}")
 
 

@@ -149,6 +149,7 @@ def test_suite_env_draws_routes_by_seed():
     ({"reward": "ds"}, "reward must be one of driving_score, progress, penalty, got 'ds'"),
     ({"observation": {"type": "Dict", "keys": ["lidar"]}}, "observation keys must be some of"),
     ({"observation": {"type": "Kinematics"}}, "observation type must be Camera or Dict"),
+    ({"observation": {"type": "Dict", "key": ["speed"]}}, "observation config: unknown field 'key'"),
 ])
 def test_bad_config_is_one_clear_error(config, match):
     with pytest.raises(ValueError, match=match):
