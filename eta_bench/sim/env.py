@@ -163,14 +163,14 @@ class EtaEnv(AbstractEnv):
         cfg.update({
             "action": {"type": "ContinuousAction", "acceleration_range": list(ACC_RANGE),
                        "steering_range": list(STEER_RANGE), "clip": True},
-            "simulation_frequency": TICK_HZ,
-            "policy_frequency": TICK_HZ,
-            "neighbour_vehicles_connected_lanes": True,
-            "time_limit": None,  # [s] route timeout; None: derived from the route length
             # {"type": "Camera"}: the camera frame; {"type": "Dict", "keys": [...]}: a Dict of
             # some of DICT_OBSERVATION_KEYS
             "observation": {"type": "Camera"},
             "reward": "driving_score",  # one of metrics.reward.REWARDS
+            "simulation_frequency": TICK_HZ,
+            "policy_frequency": TICK_HZ,
+            "neighbour_vehicles_connected_lanes": True,
+            "time_limit": None,  # [s] route timeout; None: derived from the route length
         })
         return cfg
 
