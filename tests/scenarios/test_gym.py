@@ -16,7 +16,7 @@ from eta_bench.agents.cruise import CruiseAgent
 from eta_bench.metrics.route import driving_score, infraction_penalty, route_completion
 from eta_bench.runner import run_route
 from eta_bench.scenarios import registry
-from eta_bench.scenarios.gym import SUITE_ENV_ID, env_id
+from eta_bench.scenarios.gym import SUITE_ENV_ID, env_id, register_all
 from eta_bench.scenarios.suites import load_suite
 from eta_bench.sim.world import RouteSpec
 
@@ -47,6 +47,17 @@ def test_make_with_the_module_prefix_in_a_fresh_process():
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == ("(128, 256, 3) ['driving_score', 'events', 'infraction_penalty', "
                                   "'progress', 'route_completion', 'route_id', 'termination']")
+
+
+def test_register_all_names_every_type_and_the_suite_id():
+    assert register_all() == [env_id(t) for t in sorted(registry.all_types())] + [SUITE_ENV_ID]
+
+
+def test_suite_env_passes_the_checker():  # the type ids: tests/scenarios/test_registry.py
+    env = gymnasium.make(SUITE_ENV_ID).unwrapped
+    check_env(env, skip_render_check=False)
+    obs, _ = env.reset(seed=1)
+    assert obs.shape == (128, 256, 3) and obs.dtype.name == "uint8"
 
 
 def _replay(env, actions: np.ndarray, seed=None, options=None):

@@ -9,18 +9,12 @@ from gymnasium.utils.env_checker import check_env
 
 from eta_bench.metrics.tables import ABILITIES, ALL_SCENARIO_TYPES
 from eta_bench.scenarios import registry
-import eta_bench  # noqa: F401  (registers the ids)
-from eta_bench.scenarios.gym import SUITE_ENV_ID, env_id, register_all
+from eta_bench.scenarios.gym import env_id, register_all
 from eta_bench.scenarios.registry import ScenarioError
 from eta_bench.scenarios.suites import dumps_suite, load_suite
 from eta_bench.sim.world import RouteSpec
 
 TYPES = sorted(registry.all_types())
-
-
-def test_register_all_names_every_type_and_the_suite_id():
-    assert register_all() == [env_id(t) for t in TYPES] + [SUITE_ENV_ID]
-    assert all(i in gymnasium.registry for i in register_all())
 
 
 def test_all_44_bench2drive_types_have_a_builder():
@@ -34,9 +28,10 @@ def test_all_44_bench2drive_types_have_a_builder():
     assert sum(len(registry.get(t).abilities) == 2 for t in TYPES) == 14
 
 
-@pytest.mark.parametrize("eid", [env_id(t) for t in TYPES] + [SUITE_ENV_ID])
-def test_gymnasium_env_checker(eid):
-    env = gymnasium.make(eid).unwrapped
+@pytest.mark.parametrize("name", TYPES)
+def test_gymnasium_env_checker(name):
+    register_all()
+    env = gymnasium.make(env_id(name)).unwrapped
     check_env(env, skip_render_check=False)
     obs, _ = env.reset(seed=1)
     assert obs.shape == env.observation_space.shape and obs.dtype.name == "uint8"
