@@ -209,12 +209,15 @@ ARM_YAW = {0: np.pi, 1: -np.pi / 2, 2: 0.0, 3: np.pi / 2}  # direction pointing 
 
 def junction(arm_length: float = 80.0, arms: tuple[int, ...] = (0, 1, 2, 3),
              speed_limit: float = 11.0, major_arms: tuple[int, ...] = (),
-             name: str = "junction") -> Layout:
+             name: str = "junction", approach_lengths: dict[int, float] | None = None,
+             exit_lengths: dict[int, float] | None = None) -> Layout:
     """A four-way (or three-way) crossing of two-lane roads centred at the origin.
 
     Arm k lies at compass angle ARM_YAW: 0 = east (+x), 1 = south (+y), 2 = west, 3 = north.
     Incoming lane of arm k: "o{k}"->"i{k}" ending at the box edge; outgoing lane "x{k}"->"q{k}";
     connectors "i{k}"->"x{m}" (right-hand traffic: right turns are tight arcs, left turns wide).
+    approach_lengths / exit_lengths: per-arm lane lengths [m] where they differ from arm_length
+    (a flow's source and sink lie at the far ends of its lanes).
     """
     bl = _Builder(name)
     w = LANE_WIDTH
@@ -226,14 +229,14 @@ def junction(arm_length: float = 80.0, arms: tuple[int, ...] = (0, 1, 2, 3),
         right = np.array([-d[1], d[0]])
         # Incoming lane is on the right of the road centreline (y to the right of heading).
         p_end = -d * half + right * (w / 2)
-        p_start = p_end - d * arm_length
+        p_start = p_end - d * (approach_lengths or {}).get(k, arm_length)
         lane = StraightLane(p_start, p_end, width=w, line_types=(N, C), speed_limit=speed_limit,
                             priority=1 if k in major_arms else 0)
         approaches[k] = bl.add(f"o{k}", f"i{k}", lane, shoulder=(False, True))
         bl.centre_line(lane, -w / 2)
         # Outgoing lane of arm k: heading out of the junction (-d), on its right side.
         q_start = -d * half - right * (w / 2)
-        q_end = q_start - d * arm_length
+        q_end = q_start - d * (exit_lengths or {}).get(k, arm_length)
         out = StraightLane(q_start, q_end, width=w, line_types=(N, C), speed_limit=speed_limit,
                            priority=1 if k in major_arms else 0)
         exits[k] = bl.add(f"x{k}", f"q{k}", out, shoulder=(False, True))
@@ -282,6 +285,58 @@ def _arc(p0: np.ndarray, h0: float, p1: np.ndarray, turn: float, w: float, speed
     return CircularLane(center, radius, start_phase, start_phase + side * np.pi / 2,
                         clockwise=side > 0, width=w, line_types=(N, N), speed_limit=speed_limit,
                         priority=priority)
+
+
+def continue_lane(layout: Layout, lane_index: LaneIndex, to_node: str, length: float) -> LaneIndex:
+    """A straight lane carrying on from the end of a lane, as the edge (its end node) -> to_node:
+    traffic routed to the end of the first lane leaves the world there (a flow's sink) while a
+    route may go on."""
+    lane = layout.lane(lane_index)
+    end, h = lane.position(lane.length, 0), lane.heading_at(lane.length)
+    nxt = StraightLane(end, end + length * np.array([np.cos(h), np.sin(h)]), width=lane.width_at(0),
+                       line_types=lane.line_types, speed_limit=lane.speed_limit,
+                       priority=lane.priority)
+    return _BuilderView(layout).add(lane_index[1], to_node, nxt, shoulder=(False, True))
+
+
+def left_exit_road(length: float, exit_at: float, speed_limit: float = 22.0,
+                   exit_angle_deg: float = 35.0, exit_radius: float = 30.0,
+                   exit_length: float = 60.0, name: str = "interurban") -> Layout:
+    """A two-way interurban road along +x with one lane each way and a road leaving it to the
+    left at x = exit_at, across the oncoming lane.
+
+    Forward lane "a"->"j" (to the exit) -> "j"->"b"; oncoming lane "b"->"k" -> "k"->"a" (split
+    abreast of the exit); the exit: an arc "j"->"l" turning left by exit_angle_deg, then a
+    straight "l"->"e". One Junction: arm 1 the forward approach, arm 3 the oncoming one, arm 2
+    the exit road (connector (1, 2) the arc)."""
+    bl = _Builder(name)
+    w = LANE_WIDTH
+    fwd_in = bl.add("a", "j", StraightLane([0, 0], [exit_at, 0], width=w, line_types=(N, C),
+                                           speed_limit=speed_limit), shoulder=(False, True))
+    fwd_out = bl.add("j", "b", StraightLane([exit_at, 0], [length, 0], width=w, line_types=(N, C),
+                                            speed_limit=speed_limit), shoulder=(False, True))
+    onc_in = bl.add("b", "k", StraightLane([length, -w], [exit_at, -w], width=w,
+                                           line_types=(N, C), speed_limit=speed_limit),
+                    shoulder=(False, True))
+    onc_out = bl.add("k", "a", StraightLane([exit_at, -w], [0, -w], width=w, line_types=(N, C),
+                                            speed_limit=speed_limit), shoulder=(False, True))
+    for lane in (fwd_in, fwd_out):
+        bl.centre_line(bl.layout.lane(lane), -w / 2)
+    ang = np.radians(exit_angle_deg)
+    # A left turn in this frame (y to the right of x): the heading decreases, the centre of the
+    # arc lies on the left (-y) of the forward lane.
+    arc = CircularLane([exit_at, -exit_radius], exit_radius, np.pi / 2, np.pi / 2 - ang,
+                       clockwise=False, width=w, line_types=(N, N), speed_limit=speed_limit)
+    arc_i = bl.add("j", "l", arc, shoulder=(False, False), draw_marks=False)
+    end, h = arc.position(arc.length, 0), arc.heading_at(arc.length)
+    tail = StraightLane(end, end + exit_length * np.array([np.cos(h), np.sin(h)]), width=w,
+                        line_types=(C, C), speed_limit=speed_limit)
+    tail_i = bl.add("l", "e", tail, shoulder=(True, True))
+    jn = Junction(center=np.array([exit_at, -w / 2]), radius=w, approaches={1: fwd_in, 3: onc_in},
+                  exits={3: fwd_out, 1: onc_out, 2: tail_i}, connectors={(1, 2): arc_i})
+    bl.layout.junctions.append(jn)
+    bl.layout.notes.update(length=length, exit_at=exit_at)
+    return bl.layout
 
 
 def add_stop_line(layout: Layout, lane_index: LaneIndex, s: float) -> None:

@@ -51,3 +51,15 @@ def oncoming_stream(w: World, lane, length: float, speed: float, headway: float,
 
 def turn_command(turn: str) -> Command:
     return {"left": Command.LEFT, "right": Command.RIGHT, "straight": Command.STRAIGHT}[turn]
+
+
+def each_tick(w: World, fn) -> None:
+    """Run `fn(world)` every tick, before the physics, until it returns True (scripted control
+    that a one-shot trigger cannot express: a speed set each tick, a flow of walkers)."""
+    w.add_trigger(lambda world: bool(fn(world)), lambda world: None)
+
+
+def route_s(w: World, point) -> float:
+    """Route progress [m] of the route point nearest to `point`."""
+    d = np.linalg.norm(w.route.points - np.asarray(point, dtype=float), axis=1)
+    return float(w.route.s[int(np.argmin(d))])

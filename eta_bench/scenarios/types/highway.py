@@ -1,143 +1,213 @@
-"""Scenario types on highway and interurban roads: merging from ramps, cut-ins, exits."""
+"""Scenario types on highway and interurban roads: merging, cut-ins, exits, a left exit.
+
+Route length, trigger position and turn position are drawn from the figures of Bench2Drive's
+own routes of each type (spec section 4), as in junction.py.
+"""
 from __future__ import annotations
 
 import numpy as np
 
 from eta_bench.scenarios.registry import Range, scenario
-from eta_bench.scenarios.types.common import SPEED_HIGHWAY, fill_lane
+from eta_bench.scenarios.types.common import SPEED_HIGHWAY, each_tick
+from eta_bench.scenarios.types.junction import _draw, _flow_ranges
 from eta_bench.sim import roads
 from eta_bench.sim.world import Command, Leg, World
 
-RAMP = ("r0", "m1", 0)
-MAIN_LEN = 300.0  # [m]
-MERGE_AT = 130.0  # [m] x of the merge point
-RAMP_LEN = 90.0  # [m]
-
-FLOW_SPEED = Range(0.3, 0.9, default=0.7, doc="main-road traffic speed as a share of the limit")
-FLOW_GAP = Range(2.0, 5.0, default=3.0, unit="s", doc="headway of main-road traffic")
+W = roads.LANE_WIDTH
 
 
-def _merge_world(p: dict, rng, n_main: int) -> World:
-    layout = roads.merge_road(MAIN_LEN, MERGE_AT, RAMP_LEN, n_main=n_main,
-                              speed_limit=float(p["speed_limit"]), name=p.get("town", "merge"))
-    return World(layout, rng)
+def _interval(p: dict) -> tuple[float, float]:
+    return float(p["source_dist_min"]), float(p["source_dist_max"])
 
 
-def _main_traffic(w: World, lanes, speed: float, headway: float, rng) -> None:
-    """Traffic on the main lanes around the merge point, fed by flows at the road's start.
-    Only the right lane, the one merged into, gets the full density: every car costs time."""
-    n = len(lanes)
-    for lane0 in lanes:
-        hw = headway if lane0[2] == n - 1 else 2.0 * headway
-        route = [lane0, ("m1", "m2", lane0[2])]
-        fill_lane(w, lane0, MERGE_AT - 100.0, MERGE_AT - 5.0, speed, hw, rng, route=route)
-        fill_lane(w, route[1], 0.0, 110.0, speed, hw, rng, route=[route[1]])
-        w.add_flow(route, speed=speed, gap=hw, t0=0.5)
-
-
-def _ramp_merge(p: dict, rng, n_main: int, to_lane: int | None = None) -> World:
-    """The ego drives up the ramp into the acceleration lane and merges into lane n_main - 1
-    (and then on to `to_lane` when given), through the main road's traffic."""
-    w = _merge_world(p, rng, n_main)
-    acc = ("m1", "m2", n_main)
-    right = ("m1", "m2", n_main - 1)
-    legs = [Leg(RAMP, 5.0, RAMP_LEN), Leg(acc, 0.0, 35.0),
-            Leg(right, 55.0, 120.0 if to_lane is not None else MAIN_LEN - MERGE_AT - 10.0,
-                Command.CHANGELANELEFT)]
-    if to_lane is not None:
-        legs.append(Leg(("m1", "m2", to_lane), 140.0, MAIN_LEN - MERGE_AT - 10.0,
-                        Command.CHANGELANELEFT))
-    w.set_route(legs, extra_lanes=[RAMP, acc])
-    w.spawn_ego(speed=0.5 * p["speed_limit"])
-    speed = float(p["flow_speed"]) * p["speed_limit"]
-    _main_traffic(w, [("m0", "m1", i) for i in range(n_main)], speed, p["flow_gap"], rng)
-    w.scenario_zone = (RAMP_LEN - 20.0, RAMP_LEN + 120.0)
-    w.scenario_timeout = 90.0
-    return w
-
-
-MERGE_RANGES = dict(speed_limit=SPEED_HIGHWAY, flow_speed=FLOW_SPEED, flow_gap=FLOW_GAP)
-
-
-@scenario("MergerIntoSlowTraffic", speed_limit=SPEED_HIGHWAY,
-          flow_speed=Range(0.2, 0.45, default=0.3, doc="jam speed as a share of the limit"),
-          flow_gap=FLOW_GAP)
+@scenario("MergerIntoSlowTraffic", **_flow_ranges((9, 10), (14, 16), (33, 42)),
+          speed_limit=SPEED_HIGHWAY)
 def merger_slow(p, rng):
-    """Merge from an on-ramp into slow, dense traffic on a two-lane highway."""
-    return _ramp_merge(p, rng, n_main=2)
+    """Bench2Drive: from an entry lane beside a two-lane road, merge into a slow pre-filled flow
+    whose source is 26-29 m behind the trigger, 3-4 m to the side; the scenario ends at the
+    flow's sink on the route (122-206 m in).
 
-
-@scenario("MergerIntoSlowTrafficV2", speed_limit=SPEED_HIGHWAY,
-          flow_speed=Range(0.2, 0.45, default=0.3, doc="jam speed as a share of the limit"),
-          flow_gap=FLOW_GAP)
-def merger_slow_v2(p, rng):
-    """Merge from an on-ramp into a slow single-lane queue (a narrowing interurban road)."""
-    return _ramp_merge(p, rng, n_main=1)
-
-
-@scenario("InterurbanActorFlow", **MERGE_RANGES)
-def interurban_flow(p, rng):
-    """Join a one-lane interurban road from a slip road, into a continuous flow of vehicles."""
-    return _ramp_merge(p, rng, n_main=1)
-
-
-@scenario("InterurbanAdvancedActorFlow", **MERGE_RANGES)
-def interurban_advanced(p, rng):
-    """Join a two-lane road from a slip road and cross to its left lane through both flows."""
-    return _ramp_merge(p, rng, n_main=2, to_lane=0)
-
-
-@scenario("HighwayCutIn", speed_limit=SPEED_HIGHWAY,
-          cut_gap=Range(6.0, 14.0, default=9.0, unit="m", doc="how far ahead of the ego it cuts in"))
-def highway_cut_in(p, rng):
-    """A car from the on-ramp forces its way into the ego's lane just ahead of it."""
-    w = _merge_world(p, rng, 2)
-    right = ("m0", "m1", 1)
-    # The ego starts as far before the merge point as the cutter, on the ramp at the same
-    # speed, plus the gap: the cutter reaches the acceleration lane just ahead of the ego.
-    x0 = MERGE_AT - RAMP_LEN - float(p["cut_gap"])
-    w.set_route([Leg(right, x0, MERGE_AT), Leg(("m1", "m2", 1), 0.0, MAIN_LEN - MERGE_AT - 10.0)])
-    v = 0.9 * p["speed_limit"]
-    w.spawn_ego(speed=v)
-    fill_lane(w, ("m0", "m1", 0), 0.0, MERGE_AT, v, 2.5, rng, route=[("m0", "m1", 0), ("m1", "m2", 0)])
-    # A scripted car: up the ramp at the ego's speed, a few metres along the acceleration
-    # lane, a swift cosine move into the ego's lane, then braking to 60 % of the limit.
-    ramp, acc = w.layout.lane(RAMP), w.layout.lane(("m1", "m2", 2))
-    tgt = w.layout.lane(("m1", "m2", 1))
-    pts = [ramp.position(0, 0), ramp.position(ramp.length, 0), acc.position(8.0, 0)]
-    for u in np.linspace(0.0, 1.0, 10)[1:]:
-        k = 0.5 - 0.5 * np.cos(np.pi * u)
-        pts.append((1 - k) * acc.position(8.0 + 22.0 * u, 0) + k * tgt.position(8.0 + 22.0 * u, 0))
-    pts.append(tgt.position(tgt.length, 0))
-    cut_end = ramp.length + 30.0
-    w.add_walker(np.array(pts), v, "vehicle", accel=4.0,
-                 profile=((0.0, v), (cut_end, v), (cut_end + 1.0, 0.6 * p["speed_limit"])))
-    w.walkers[-1].speed = v
-    w.scenario_zone = (MERGE_AT - 40.0, MERGE_AT + 40.0)
-    return w
-
-
-@scenario("HighwayExit", speed_limit=SPEED_HIGHWAY, flow_gap=Range(1.5, 3.0, default=2.0, unit="s"),
-          flow_speed=Range(0.6, 0.9, default=0.75))
-def highway_exit(p, rng):
-    """Cross from the left lane of a three-lane highway to the exit lane through the traffic of
-    the other two lanes, in time for the exit."""
-    length, exit_at = 340.0, 240.0
-    layout = roads.exit_road(length, exit_at, 3, float(p["speed_limit"]), name=p.get("town", "exit"))
+    Approximates: the entry lane runs parallel to the road behind a solid line for 20 m, then
+    as a 60 m acceleration lane."""
+    length = _draw(rng, (138.0, 222.0))
+    trig = _draw(rng, (2.0, 6.0))
+    s_sink = length - _draw(rng, (14.0, 18.0))
+    x_trig = _draw(rng, (26.0, 29.0))  # the flow's source at x = 0
+    x0 = x_trig - trig
+    merge_at, accel = x0 + 20.0, 60.0
+    x_sink = x0 + s_sink
+    layout = roads.merge_road(x_sink, merge_at, merge_at - x0, n_main=2,
+                              speed_limit=float(p["speed_limit"]), ramp_angle_deg=0.0,
+                              accel_len=accel, name=p.get("town", "merge"))
+    tails = [roads.continue_lane(layout, ("m1", "m2", i), "m3", length - s_sink + 10.0)
+             for i in range(2)]
     w = World(layout, rng)
-    lanes = [("e0", "e1", i) for i in range(3)]
-    w.set_route([Leg(lanes[0], 10.0, 60.0), Leg(lanes[1], 85.0, 120.0, Command.CHANGELANERIGHT),
-                 Leg(lanes[2], 145.0, exit_at - 60.0, Command.CHANGELANERIGHT),
-                 Leg(("e0", "x0", 0), 25.0, 40.0, Command.CHANGELANERIGHT),
-                 Leg(("x0", "x1", 0), 0.0, layout.lane(("x0", "x1", 0)).length, Command.RIGHT),
-                 Leg(("x1", "x2", 0), 0.0, 40.0)])
-    v = float(p["flow_speed"]) * p["speed_limit"]
-    w.spawn_ego(speed=v)
-    for i in (1, 2):
-        route = [lanes[i], ("e1", "e2", i)]
-        fill_lane(w, lanes[i], 0.0, exit_at - 10.0, v, p["flow_gap"], rng, route=route)
-        w.add_flow(route, speed=v, gap=p["flow_gap"], t0=0.5)
-    w.scenario_zone = (30.0, 260.0)
-    w.scenario_timeout = 90.0
+    right, acc = ("m1", "m2", 1), ("m1", "m2", 2)
+    w.set_route([Leg(("r0", "m1", 0), 0.0, merge_at - x0), Leg(acc, 0.0, 30.0),
+                 Leg(right, 45.0, x_sink - merge_at, Command.CHANGELANELEFT),
+                 Leg(tails[1], 0.0, length - s_sink)], extra_lanes=[("r0", "m1", 0), acc])
+    w.spawn_ego(speed=0.0)
+    source = ("m0", "m1", 1)
+
+    def start(world: World) -> None:
+        bg = world.background
+        bg.clear_junction()
+        bg.remove_entries([source])
+        bg.set_sources(False)
+        world.add_flow([source, right], speed=float(p["flow_speed"]),
+                       source_dist_interval=_interval(p), prefill=True)
+
+    w.when_progress(trig, start)
+    w.scenario_zone = (trig, s_sink - 2.0)
     return w
 
+
+@scenario("InterurbanActorFlow", **_flow_ranges((15, 16), (42, 53), (78, 98)),
+          speed_limit=SPEED_HIGHWAY)
+def interurban_flow(p, rng):
+    """Bench2Drive: leave a two-way interurban road by a left turn across a continuous flow on
+    the oncoming lane (no prefill), oncoming background traffic off.
+
+    Approximates: one lane each way; the exit is a 35-degree arc of 30 m radius across the
+    oncoming lane; the flow's source lies 84-135 m ahead of the trigger (at least 40 m past the
+    exit)."""
+    length = _draw(rng, (106.0, 159.0))
+    trig = _draw(rng, (4.0, 8.0))
+    radius, angle = 30.0, 35.0
+    lead = radius * np.radians(15.0)
+    turn_at = _draw(rng, (77.0, min(133.0, length - 20.0)))
+    x0 = 40.0
+    exit_at = x0 + turn_at - lead
+    far = max(x0 + trig + _draw(rng, (84.0, 135.0)), exit_at + 40.0)
+    arc_len = radius * np.radians(angle)
+    tail_len = length - (turn_at - lead) - arc_len
+    layout = roads.left_exit_road(far, exit_at, float(p["speed_limit"]), exit_angle_deg=angle,
+                                  exit_radius=radius, exit_length=tail_len + 10.0,
+                                  name=p.get("town", "interurban"))
+    w = World(layout, rng)
+    j = layout.junctions[0]
+    w.set_route([Leg(j.approaches[1], x0, exit_at),
+                 Leg(j.connectors[(1, 2)], 0.0, arc_len, Command.LEFT),
+                 Leg(j.exits[2], 0.0, tail_len)])
+    w.spawn_ego(speed=0.0)
+
+    def start(world: World) -> None:
+        bg = world.background
+        bg.clear_junction()
+        bg.remove_entries([j.approaches[1], j.approaches[3]])
+        bg.set_opposite(False)
+        world.add_flow([j.approaches[3], j.exits[1]], speed=float(p["flow_speed"]),
+                       source_dist_interval=_interval(p), prefill=False)
+
+    w.when_progress(trig, start)
+    w.scenario_zone = (trig, float(turn_at - lead + arc_len))
+    return w
+
+
+RAMP_ANGLE = 12.0  # [deg]
+
+
+@scenario("HighwayCutIn", speed_limit=SPEED_HIGHWAY)
+def highway_cut_in(p, rng):
+    """Bench2Drive: a car appears on the on-ramp 21-28 m ahead of the trigger, about 13 m to the
+    right, paced to be 10 m past the ramp's end when the ego reaches it, then cuts into the
+    ego's lane at 80 % of the ego's speed (2 s change, 3 s after) and leaves.
+
+    Approximates: the car is a scripted body on a fixed path (its lane change 1.6 s x the speed
+    limit long), its speed set every tick."""
+    length = _draw(rng, (106.0, 142.0))
+    trig = _draw(rng, (2.0, 10.0))
+    ahead = _draw(rng, (21.0, 28.0))
+    ang = np.radians(RAMP_ANGLE)
+    up_ramp = (13.0 - W) / np.sin(ang)  # [m] along the ramp, from its end
+    x0 = 30.0
+    merge_at = x0 + trig + ahead + up_ramp * np.cos(ang)
+    ramp_len = up_ramp + 20.0
+    main = x0 + length + 10.0
+    layout = roads.merge_road(main, merge_at, ramp_len, n_main=2,
+                              speed_limit=float(p["speed_limit"]), ramp_angle_deg=RAMP_ANGLE,
+                              accel_len=min(70.0, main - merge_at - 5.0),
+                              name=p.get("town", "merge"))
+    w = World(layout, rng)
+    ego_lane = ("m1", "m2", 1)
+    w.set_route([Leg(("m0", "m1", 1), x0, merge_at), Leg(ego_lane, 0.0, length - (merge_at - x0))])
+    w.spawn_ego(speed=0.0)
+    ramp, acc, tgt = (w.layout.lane(i) for i in (("r0", "m1", 0), ("m1", "m2", 2), ego_lane))
+    change = 1.6 * float(p["speed_limit"])  # [m] 2 s at 80 % of the limit
+    pts = [ramp.position(ramp.length - up_ramp, 0), ramp.position(ramp.length, 0),
+           acc.position(10.0, 0)]
+    for u in np.linspace(0.0, 1.0, 12)[1:]:
+        k = 0.5 - 0.5 * np.cos(np.pi * u)
+        s = 10.0 + change * u
+        pts.append((1 - k) * acc.position(s, 0) + k * tgt.position(s, 0))
+    pts.append(tgt.position(min(10.0 + change + 3.0 * 0.8 * float(p["speed_limit"]), tgt.length),
+                            0))
+    path = np.array(pts)
+    paced_to = up_ramp + 10.0  # [m] along the path: 10 m past the ramp's end
+    merge_s = merge_at - x0  # [m] route progress of the ramp's end
+
+    def start(world: World) -> None:
+        bg = world.background
+        bg.clear_junction()
+        bg.remove_entries([("r0", "m1", 0)])
+        bg.push_exits(170.0)
+        car = world.add_walker(path, 0.0, "vehicle")
+
+        def pace(wd: World) -> bool:
+            if car.done:
+                wd.walkers[:] = [x for x in wd.walkers if x is not car]
+                return True
+            v_ego = float(wd.ego.speed)
+            ego_left = merge_s - wd.ego_progress
+            if car.s < paced_to and ego_left > 0.5:
+                t = ego_left / max(v_ego, 0.5)
+                car.cruise_speed = float(np.clip((paced_to - car.s) / t, 0.0, 40.0))
+            else:
+                car.cruise_speed = 0.8 * v_ego
+            return False
+
+        each_tick(world, pace)
+
+    w.when_progress(trig, start)
+    w.scenario_zone = (trig, min(merge_s + 40.0, w.route.length))
+    return w
+
+
+@scenario("HighwayExit", **_flow_ranges((10, 15), (11, 20), (33, 46)), speed_limit=SPEED_HIGHWAY)
+def highway_exit(p, rng):
+    """Bench2Drive: take an exit on the right across a pre-filled flow in the lane between, its
+    source 26-29 m behind the trigger, its sink 73-145 m ahead past the exit; background
+    traffic leaves that lane.
+
+    Approximates: a two-lane road, the ego in the left lane, the flow in the right one; the
+    exit a 40 m deceleration lane and an arc of 60 m radius."""
+    turn_at = _draw(rng, (110.0, 140.0))
+    length = _draw(rng, (max(100.0, turn_at + 15.0), 166.0))
+    trig = _draw(rng, (0.0, 4.0))
+    x0 = _draw(rng, (26.0, 29.0)) - trig
+    lead = 60.0 * np.radians(15.0)
+    exit_at = x0 + turn_at - lead
+    x_trig = x0 + trig
+    far = x_trig + _draw(rng, (max(73.0, exit_at - x_trig + 15.0), 145.0))
+    layout = roads.exit_road(far, exit_at, 2, float(p["speed_limit"]), name=p.get("town", "exit"))
+    w = World(layout, rng)
+    lanes = [("e0", "e1", i) for i in range(2)]
+    arc = layout.lane(("x0", "x1", 0))
+    rest = length - (turn_at - lead)
+    legs = [Leg(lanes[0], x0, x0 + 25.0), Leg(lanes[1], x0 + 40.0, exit_at - 45.0,
+                                             Command.CHANGELANERIGHT),
+            Leg(("e0", "x0", 0), 10.0, 40.0, Command.CHANGELANERIGHT),
+            Leg(("x0", "x1", 0), 0.0, min(rest, arc.length), Command.RIGHT)]
+    if rest > arc.length:
+        legs.append(Leg(("x1", "x2", 0), 0.0, rest - arc.length))
+    w.set_route(legs)
+    w.spawn_ego(speed=0.0)
+
+    def start(world: World) -> None:
+        world.background.remove_lane(lanes[1])
+        world.add_flow([lanes[1], ("e1", "e2", 1)], speed=float(p["flow_speed"]),
+                       source_dist_interval=_interval(p), prefill=True)
+
+    w.when_progress(trig, start)
+    w.scenario_zone = (trig, float(turn_at - lead + 10.0))
+    return w

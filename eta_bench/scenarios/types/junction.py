@@ -2,32 +2,137 @@
 
 The ego always approaches from arm 1 (the south arm, driving north). Arms: 0 east (to the
 ego's right), 2 west (its left), 3 north (straight ahead, where oncoming traffic comes from).
+Route length, trigger position and turn position of each type are drawn from the figures of
+Bench2Drive's own routes of that type (FIGURES, spec section 0 "Route").
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from eta_bench.scenarios.registry import Range, scenario
-from eta_bench.scenarios.types.common import SPEED_URBAN, turn_command
+from eta_bench.scenarios.registry import Range, ScenarioError, scenario
+from eta_bench.scenarios.types.common import SPEED_HIGHWAY, SPEED_URBAN, each_tick, turn_command
+from eta_bench.sim import actors as ac
 from eta_bench.sim import roads
-from eta_bench.sim.world import Command, Leg, World
+from eta_bench.sim.world import Leg, World
 
 EGO_ARM = 1
 EXIT_OF = {"left": 2, "right": 0, "straight": 3}
-ARM_LEN = 75.0  # [m]
-EXIT_LEN = 50.0  # [m] of the route past the junction
+W = roads.LANE_WIDTH
+HALF = 2 * W  # [m] half size of the junction box (roads.junction)
+ARM_LEN = 75.0  # [m] arms no route or flow fixes the length of
+BEHIND = 40.0  # [m] of the ego's approach behind the route start (background cars behind it)
+SIDEWALK = W / 2 + roads.SHOULDER + 0.5  # [m] lateral of the sidewalk from a lane's centre
+# Connector length [m] and the distance from its start to where the heading has turned by 15
+# degrees (Bench2Drive's turn@ figure).
+CONN_LEN = {"left": np.pi / 2 * (HALF + W / 2), "right": np.pi / 2 * (HALF - W / 2),
+            "straight": 2 * HALF}
+TURN_LEAD = {"left": np.radians(15) * (HALF + W / 2), "right": np.radians(15) * (HALF - W / 2),
+             "straight": 0.0}
 
-TURN = Range(choices=("left", "right", "straight"), default="left", doc="the ego's manoeuvre")
-TURN_LR = Range(choices=("left", "right"), default="left", doc="the ego's manoeuvre")
-FLOW_GAP = Range(3.0, 6.0, default=4.0, unit="s", doc="headway of the crossing flow")
-SPARSE_GAP = Range(6.0, 12.0, default=8.0, unit="s", doc="headway of cross traffic")
-RED_LEFT = Range(10.0, 16.0, default=13.0, unit="s", doc="red time left when the route starts")
+
+@dataclass(frozen=True)
+class Figures:
+    """Bench2Drive's route figures of a type [m]: route length L, trigger position along the
+    route, and turn@ (the route progress where the heading first departs 15 degrees from the
+    start; for a straight route, where it enters the junction)."""
+
+    length: tuple[float, float]
+    trigger: tuple[float, float]
+    turn: tuple[float, float]
 
 
-def _world(p: dict, rng, arms=(0, 1, 2, 3), major=()) -> World:
+FIGURES = {
+    "SignalizedJunctionLeftTurn": Figures((68, 78), (2, 10), (20, 26)),
+    "NonSignalizedJunctionLeftTurn": Figures((73, 79), (0, 6), (20, 24)),
+    "SignalizedJunctionLeftTurnEnterFlow": Figures((73, 82), (4, 8), (22, 26)),
+    "NonSignalizedJunctionLeftTurnEnterFlow": Figures((75, 83), (4, 8), (22, 24)),
+    "SignalizedJunctionRightTurn": Figures((62, 74), (0, 10), (20, 24)),
+    "NonSignalizedJunctionRightTurn": Figures((68, 78), (0, 6), (20, 24)),
+    "EnterActorFlow": Figures((75, 86), (4, 6), (22, 24)),
+    "CrossingBicycleFlow": Figures((76, 82), (6, 8), (24, 24)),
+    "T_Junction": Figures((73, 155), (20, 26), (22, 126)),
+    "VanillaNonSignalizedTurn": Figures((58, 62), (4, 4), (4, 4)),
+    "VanillaNonSignalizedTurnEncounterStopsign": Figures((52, 60), (4, 4), (4, 4)),
+    "VanillaSignalizedTurnEncounterGreenLight": Figures((49, 57), (4, 4), (4, 4)),
+    "VanillaSignalizedTurnEncounterRedLight": Figures((51, 61), (4, 4), (4, 4)),
+    "OppositeVehicleRunningRedLight": Figures((73, 88), (4, 10), (22, 24)),
+    "OppositeVehicleTakingPriority": Figures((73, 77), (2, 8), (22, 24)),
+    "BlockedIntersection": Figures((67, 82), (4, 10), (16, 24)),
+    "VehicleTurningRoute": Figures((63, 75), (2, 8), (20, 24)),
+    "VehicleTurningRoutePedestrian": Figures((70, 75), (4, 8), (20, 24)),
+    "PedestrianCrossing": Figures((65, 86), (4, 8), (13, 22)),
+    "InterurbanAdvancedActorFlow": Figures((113, 154), (6, 8), (21, 124)),
+    # Straight through its junction (entered 20-45 m in: the flow's source then lies -21..55 m
+    # ahead of the trigger, as in Bench2Drive).
+    "MergerIntoSlowTrafficV2": Figures((124, 151), (0, 6), (20, 45)),
+}
+
+
+def _draw(rng, lo_hi) -> float:
+    lo, hi = lo_hi
+    return float(lo) if hi <= lo else float(rng.uniform(lo, hi))
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Where things lie along the ego's route [m of route progress]."""
+
+    turn: str
+    trigger: float
+    s_conn: float  # start of the junction connector
+    length: float  # route length
+    exit_need: float  # route metres past the junction
+
+    @property
+    def s_exit(self) -> float:
+        return self.s_conn + CONN_LEN[self.turn]
+
+
+def _plan(name: str, turn: str, rng) -> Plan:
+    f = FIGURES[name]
+    turn_at = _draw(rng, f.turn)
+    s_conn = max(turn_at - TURN_LEAD[turn], 1.0)
+    trigger = _draw(rng, f.trigger)
+    lo = max(f.length[0], s_conn + CONN_LEN[turn] + 12.0)
+    length = _draw(rng, (lo, max(lo, f.length[1])))
+    return Plan(turn, trigger, s_conn, length, length - s_conn - CONN_LEN[turn])
+
+
+def _world(p: dict, rng, plan: Plan, arms=(0, 1, 2, 3), major=(), approach=None,
+           sinks=None) -> World:
+    """The junction, the ego's route through it and the ego at its start.
+    approach: {arm: length} of approach lanes (a flow's source lies at the far end); sinks:
+    {arm: metres} past the junction where flows on that exit leave the world (the exit lane
+    ends there; the ego's route carries on along a continuation lane)."""
+    ego_exit = EXIT_OF[plan.turn]
+    if ego_exit not in arms:
+        raise ScenarioError(f"parameter 'turn' = {plan.turn!r}: no such exit at this junction")
+    app = {EGO_ARM: plan.s_conn + BEHIND, **(approach or {})}
+    ex = dict(sinks or {})
+    need = plan.exit_need + 2.0
+    cont = None
+    if ego_exit in ex and ex[ego_exit] < need:
+        cont = need - ex[ego_exit]
+    else:
+        ex[ego_exit] = max(ex.get(ego_exit, 0.0), need + 3.0)
     layout = roads.junction(ARM_LEN, tuple(arms), float(p["speed_limit"]), tuple(major),
-                            name=p.get("town", "junction"))
-    return World(layout, rng)
+                            name=p.get("town", "junction"), approach_lengths=app,
+                            exit_lengths=ex)
+    j = layout.junctions[0]
+    legs_exit = [Leg(j.exits[ego_exit], 0.0, min(plan.exit_need, ex[ego_exit]))]
+    if cont is not None:
+        tail = roads.continue_lane(layout, j.exits[ego_exit], f"t{ego_exit}", cont)
+        legs_exit.append(Leg(tail, 0.0, plan.exit_need - ex[ego_exit]))
+    w = World(layout, rng)
+    a_len = layout.lane(j.approaches[EGO_ARM]).length
+    conn = layout.lane(j.connectors[(EGO_ARM, ego_exit)])
+    w.set_route([Leg(j.approaches[EGO_ARM], a_len - plan.s_conn, a_len),
+                 Leg(j.connectors[(EGO_ARM, ego_exit)], 0.0, conn.length, turn_command(plan.turn)),
+                 *legs_exit])
+    w.spawn_ego(speed=0.0)
+    return w
 
 
 def _jn(w: World) -> roads.Junction:
@@ -39,347 +144,602 @@ def _lane_route(w: World, a: int, b: int) -> list:
     return [j.approaches[a], j.connectors[(a, b)], j.exits[b]]
 
 
-def _ego_route(w: World, turn: str, start: float = 10.0, speed: float = 0.0) -> None:
-    j = _jn(w)
-    b = EXIT_OF[turn]
-    conn = w.layout.lane(j.connectors[(EGO_ARM, b)])
-    w.set_route([Leg(j.approaches[EGO_ARM], start, ARM_LEN),
-                 Leg(j.connectors[(EGO_ARM, b)], 0.0, conn.length, turn_command(turn)),
-                 Leg(j.exits[b], 0.0, EXIT_LEN)])
-    w.spawn_ego(speed=speed)
+def _flow(w: World, a: int, b: int, p: dict, prefill: bool) -> None:
+    """Bench2Drive's ActorFlow from arm a to arm b at flow_speed, spaced by the source
+    distance interval."""
+    w.add_flow(_lane_route(w, a, b), speed=float(p["flow_speed"]),
+               source_dist_interval=(float(p["source_dist_min"]), float(p["source_dist_max"])),
+               prefill=prefill)
 
 
-HOLE = (8.0, 14.0)  # [s] (start, length) of the pause in the flows the ego must cross or join
+def _stop_line(w: World, arm: int) -> tuple:
+    lane = _jn(w).approaches[arm]
+    return lane, w.layout.lane(lane).length - 1.0
 
 
-def _flow(w: World, a: int, b: int, speed: float, gap: float, rng, prefill: bool = True,
-          hole: tuple[float, float] | None = None) -> None:
-    """Traffic from arm a to arm b: cars already on the approach, and a flow feeding it.
-    hole: the flow pauses from hole[0] for hole[1] seconds, so that a gap that a careful driver
-    can take reaches the junction about ARM_LEN / speed later (a dense flow never has one)."""
-    route = _lane_route(w, a, b)
-    if prefill:
-        spacing = max(12.0, speed * gap)
-        s = float(rng.uniform(5.0, spacing))
-        while s < ARM_LEN - 10.0:
-            w.add_car(route[0], s, speed, route=route)
-            s += spacing * float(rng.uniform(0.8, 1.25))
-    if hole is None:
-        w.add_flow(route, speed=speed, gap=gap, t0=0.3)
-    else:
-        w.add_flow(route, speed=speed, gap=gap, t0=0.3, t1=hole[0])
-        w.add_flow(route, speed=speed, gap=gap, t0=hole[0] + hole[1])
+def _phased_lights(w: World, phases: list, start: str = "trigger") -> dict:
+    """One light per arm, run by Bench2Drive's scenario phases: [(duration [s] or None,
+    {arm: state, None: state of the other arms})]; a phase "cycle" hands over to the lights'
+    own fixed cycle (ego road green 14 s first). Before the clock starts the first phase holds;
+    the returned clock's "t0" is set by the builder (its trigger), or 0 with start="route"."""
+    clock = {"t0": 0.0 if start == "route" else None}
 
+    def state(arm: int, t: float):
+        first = phases[0][1]
+        if clock["t0"] is None:
+            return first.get(arm, first.get(None))
+        dt = t - clock["t0"]
+        for dur, states in phases:
+            if states == "cycle":
+                return None
+            if dur is None or dt < dur:
+                return states.get(arm, states.get(None))
+            dt -= dur
+        return None
 
-def _signals(w: World, red_left: float | None = None, green: float = 14.0, yellow: float = 3.0,
-             all_red: float = 2.0) -> None:
-    """Two phases: A for the ego's road (arms 1, 3), B for the crossing road (0, 2).
-    red_left: A is red at the start with that many seconds left; None: A starts green."""
-    j = _jn(w)
-    lanes = {k: (j.approaches[k], w.layout.lane(j.approaches[k]).length - 1.0) for k in j.approaches}
+    green, yellow, all_red = 14.0, 3.0, 2.0
     cycle = 2 * (green + yellow + all_red)
-    red = cycle - green - yellow
-    off_a = 0.0 if red_left is None else (green + yellow + red - red_left)
-    w.add_light([lanes[k] for k in (1, 3) if k in lanes], green=green, yellow=yellow, red=red,
-                offset=off_a)
-    w.add_light([lanes[k] for k in (0, 2) if k in lanes], green=green, yellow=yellow, red=red,
-                offset=(off_a + green + yellow + all_red) % cycle)
+    t_cycle = sum(d for d, s in phases if s != "cycle" and d is not None)
+    for k in _jn(w).approaches:
+        off = -t_cycle if k in (1, 3) else -(t_cycle + green + yellow + all_red)
+        w.add_light([_stop_line(w, k)], green=green, yellow=yellow, red=cycle - green - yellow,
+                    offset=off % cycle, state_override=lambda t, k=k: state(k, t))
+    return clock
 
 
-def _route_s(w: World, point) -> float:
-    d = np.linalg.norm(w.route.points - np.asarray(point), axis=1)
-    return float(w.route.s[int(np.argmin(d))])
+def _on_trigger(w: World, plan: Plan, action, clock: dict | None = None) -> None:
+    """The route trigger: lights' clock starts, then the builder's action."""
+
+    def fire(world: World) -> None:
+        if clock is not None and clock["t0"] is None:
+            clock["t0"] = world.time
+        action(world)
+
+    w.when_progress(plan.trigger, fire)
 
 
-def _crossing_walkers(w: World, turn: str, kind: str, n: int, speed: float, timing: float,
-                      v_ref: float, at: float = 6.0) -> None:
-    """Walkers cross the ego's exit road `at` metres past the junction, released so that a car
-    at v_ref ignoring them would meet them in its lane."""
-    j = _jn(w)
-    exit_lane = w.layout.lane(j.exits[EXIT_OF[turn]])
-    # From the kerb on the ego's right, across both lanes of that road.
-    start, end = exit_lane.position(at, 4.5), exit_lane.position(at, -9.0)
-    s_cross = _route_s(w, exit_lane.position(at, 0.0))
-    lead = timing * v_ref * 4.5 / speed
-    d = (end - start) / np.linalg.norm(end - start)
-    for k in range(n):
-        # A small group: each one a step behind the previous, side by side along the road.
-        off = exit_lane.position(at + 1.2 * k, 0.0) - exit_lane.position(at, 0.0)
-        w.add_walker([start + off - 1.0 * k * d, end + off], speed, kind,
-                     trigger=max(s_cross - lead, 0.0))
-    w.scenario_zone = (max(s_cross - 50.0, 0.0), s_cross + 10.0)
+def _zone(w: World, plan: Plan, end: float | None = None) -> None:
+    """The scenario runs from its trigger to `end`, by default the ego 10 m past the junction."""
+    end = plan.s_exit + 10.0 if end is None else end
+    w.scenario_zone = (float(plan.trigger), float(min(end, w.route.length)))
 
 
-def _release_crosser(w: World, turn: str, a: int, b: int, speed: float, timing: float,
-                     v_ref: float, ignore_signals: bool) -> None:
-    """A car from arm a to arm b, held at a distance, released so that it crosses the ego's path
-    when a car at v_ref that does not brake would be there (it takes the ego's priority)."""
-    j = _jn(w)
-    route = _lane_route(w, a, b)
-    approach = w.layout.lane(route[0])
-    conn = w.layout.lane(route[1])
-    # Where the two paths cross: the nearest pair of points of the crosser's connector and the
-    # ego's route.
-    cpts = np.array([conn.position(s, 0) for s in np.linspace(0, conn.length, 40)])
-    d = np.linalg.norm(w.route.points[:, None, :] - cpts[None, :, :], axis=2)
-    i_ego, i_c = np.unravel_index(int(np.argmin(d)), d.shape)
-    s_conf_ego = float(w.route.s[i_ego])
-    dist_c = 30.0 + conn.length * i_c / 39.0  # the crosser waits 30 m before the junction
-    car = w.add_car(route[0], approach.length - 30.0, 0.0, route=route, target_speed=0.0)
-    car.ignore_signals = ignore_signals
-    t_c = dist_c / speed
-    release_at = s_conf_ego - timing * v_ref * t_c
-
-    def go(world: World) -> None:
-        car.speed = speed
-        car.target_speed = speed
-
-    w.when_progress(max(release_at, 0.0), go)
-    w.scenario_zone = (max(s_conf_ego - 60.0, 0.0), s_conf_ego + 15.0)
-
+# --- parameter ranges ---------------------------------------------------------------------
 
 BASE = dict(speed_limit=SPEED_URBAN)
+TURN = Range(choices=("left", "right", "straight"), default="left", doc="the ego's manoeuvre")
+TURN_LR = Range(choices=("left", "right"), default="left", doc="the ego's manoeuvre")
 
 
-@scenario("SignalizedJunctionLeftTurn", flow_gap=FLOW_GAP, **BASE)
+def _flow_ranges(speed: tuple, dmin: tuple, dmax: tuple) -> dict:
+    """flow_speed and the source distance interval, as Bench2Drive's XML ranges give them."""
+    return dict(
+        flow_speed=Range(float(speed[0]), float(speed[1]), default=float(np.mean(speed)),
+                         unit="m/s", doc="speed of the flow (the XML's flow_speed, in m/s)"),
+        source_dist_min=Range(float(dmin[0]), float(dmin[1]), default=float(np.mean(dmin)),
+                              unit="m", doc="lower end of source_dist_interval: a car spawns "
+                                            "once the last one is U(min, max) m away"),
+        source_dist_max=Range(float(dmax[0]), float(dmax[1]), default=float(np.mean(dmax)),
+                              unit="m", doc="upper end of source_dist_interval"))
+
+
+def _left_turn_messages(w: World, src: int, sink: int, sink_dist: float, stop: bool) -> None:
+    bg, j = w.background, _jn(w)
+    bg.clear_junction()
+    bg.remove_entries([j.approaches[src]])
+    bg.remove_exits([j.exits[sink]])
+    bg.push_exits(sink_dist + 20.0)
+    bg.set_opposite(False)
+    if stop:
+        bg.stop_entries()
+
+
+# Bench2Drive's signalised flow scenarios: 5 s ego red / source green / the rest red, then the
+# ego and the source green, the rest red, until the scenario ends.
+def _flow_phases(src: int) -> list:
+    return [(5.0, {EGO_ARM: "red", src: "green", None: "red"}),
+            (None, {EGO_ARM: "green", src: "green", None: "red"})]
+
+
+def _left_turn(name: str, p: dict, rng, flow_to: int, signalised: bool) -> World:
+    """The ego turns left; an oncoming flow (no prefill) from arm 3 to `flow_to`, its source
+    4 flow_speed m up its entry, its sink 2.5 flow_speed m past its exit."""
+    v = float(p["flow_speed"])
+    plan = _plan(name, "left", rng)
+    w = _world(p, rng, plan, approach={3: 4.0 * v}, sinks={flow_to: 2.5 * v})
+    clock = _phased_lights(w, _flow_phases(3)) if signalised else None
+
+    def start(world: World) -> None:
+        _left_turn_messages(world, 3, flow_to, 2.5 * v, stop=not signalised)
+        _flow(world, 3, flow_to, p, prefill=False)
+
+    _on_trigger(w, plan, start, clock)
+    _zone(w, plan)
+    return w
+
+
+@scenario("SignalizedJunctionLeftTurn", **_flow_ranges((9, 11), (15, 24), (25, 28)), **BASE)
 def sig_left(p, rng):
-    """Unprotected left turn on green at a signalised crossing: yield to the oncoming flow."""
-    w = _world(p, rng)
-    _signals(w, green=22.0)
-    _ego_route(w, "left")
-    _flow(w, 3, 1, 0.8 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
-    w.scenario_zone = (40.0, 110.0)
-    return w
+    """Bench2Drive: an unprotected left turn on green across a continuous oncoming flow (source
+    and ego green after 5 s of ego red).
+
+    Approximates: the same lights and flow on a plain four-way crossing of two-lane roads."""
+    return _left_turn("SignalizedJunctionLeftTurn", p, rng, 1, True)
 
 
-@scenario("SignalizedJunctionRightTurn", flow_gap=FLOW_GAP, red_left=RED_LEFT, **BASE)
-def sig_right(p, rng):
-    """Right turn at a signalised crossing reached on red, while the crossing road's flow from the
-    left runs on its green into the ego's exit road."""
-    w = _world(p, rng)
-    _signals(w, red_left=p["red_left"])
-    _ego_route(w, "right")
-    _flow(w, 2, 0, 0.8 * p["speed_limit"], p["flow_gap"], rng)
-    w.scenario_zone = (40.0, 110.0)
-    return w
-
-
-@scenario("SignalizedJunctionLeftTurnEnterFlow", flow_gap=FLOW_GAP, **BASE)
-def sig_left_enter(p, rng):
-    """Left turn on green into a road that oncoming right-turners are filling: yield to the
-    oncoming flow and enter behind it."""
-    w = _world(p, rng)
-    _signals(w, green=22.0)
-    _ego_route(w, "left")
-    _flow(w, 3, 2, 0.7 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
-    _flow(w, 3, 1, 0.8 * p["speed_limit"], 2.0 * p["flow_gap"], rng, prefill=False, hole=HOLE)
-    w.scenario_zone = (40.0, 110.0)
-    return w
-
-
-@scenario("NonSignalizedJunctionLeftTurn", flow_gap=FLOW_GAP, **BASE)
+@scenario("NonSignalizedJunctionLeftTurn", **_flow_ranges((8, 11), (15, 24), (25, 30)), **BASE)
 def nonsig_left(p, rng):
-    """Left turn at an unsignalised crossing: the oncoming traffic going straight has priority."""
-    w = _world(p, rng, major=(1, 3))
-    _ego_route(w, "left")
-    _flow(w, 3, 1, 0.8 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
-    w.scenario_zone = (40.0, 110.0)
-    return w
+    """Bench2Drive: a left turn at an unsignalised crossing across a continuous oncoming flow
+    that does not yield.
+
+    Approximates: a plain four-way crossing without priority signs."""
+    return _left_turn("NonSignalizedJunctionLeftTurn", p, rng, 1, False)
 
 
-@scenario("NonSignalizedJunctionRightTurn", flow_gap=FLOW_GAP, **BASE)
-def nonsig_right(p, rng):
-    """Right turn from a minor road into a major road's flow coming from the left."""
-    w = _world(p, rng, major=(0, 2))
-    _ego_route(w, "right")
-    _flow(w, 2, 0, 0.8 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
-    w.scenario_zone = (40.0, 110.0)
-    return w
-
-
-@scenario("NonSignalizedJunctionLeftTurnEnterFlow", flow_gap=FLOW_GAP, **BASE)
-def nonsig_left_enter(p, rng):
-    """Left turn from a minor road across the major road's near flow and into its far flow."""
-    w = _world(p, rng, major=(0, 2))
-    _ego_route(w, "left")
-    _flow(w, 0, 2, 0.8 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
-    _flow(w, 2, 0, 0.8 * p["speed_limit"], 1.5 * p["flow_gap"], rng, hole=HOLE)
-    w.scenario_zone = (40.0, 110.0)
-    return w
-
-
-@scenario("EnterActorFlow", flow_gap=Range(2.5, 4.5, default=3.0, unit="s"), **BASE)
-def enter_flow(p, rng):
-    """Join a dense flow on a major road by a right turn from a minor road."""
-    w = _world(p, rng, major=(0, 2))
-    _ego_route(w, "right")
-    _flow(w, 2, 0, 0.85 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
-    _flow(w, 0, 2, 0.85 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
-    w.scenario_zone = (40.0, 110.0)
-    return w
-
-
-@scenario("T_Junction", flow_gap=FLOW_GAP, **BASE)
-def t_junction(p, rng):
-    """Left turn out of the stem of a T junction across both flows of the major road."""
-    w = _world(p, rng, arms=(0, 1, 2), major=(0, 2))
-    _ego_route(w, "left")
-    _flow(w, 0, 2, 0.8 * p["speed_limit"], p["flow_gap"], rng, hole=HOLE)
-    _flow(w, 2, 0, 0.8 * p["speed_limit"], 1.5 * p["flow_gap"], rng, hole=HOLE)
-    w.scenario_zone = (40.0, 110.0)
-    return w
-
-
-@scenario("VanillaNonSignalizedTurn", turn=TURN_LR, flow_gap=SPARSE_GAP, **BASE)
-def vanilla_nonsig(p, rng):
-    """A plain turn at an unsignalised crossing with light traffic on the major road."""
-    w = _world(p, rng, major=(0, 2))
-    _ego_route(w, p["turn"])
-    _flow(w, 2, 0, 0.8 * p["speed_limit"], p["flow_gap"], rng)
-    _flow(w, 0, 2, 0.8 * p["speed_limit"], p["flow_gap"], rng)
-    return w
-
-
-@scenario("VanillaSignalizedTurnEncounterGreenLight", turn=TURN_LR, flow_gap=SPARSE_GAP, **BASE)
-def vanilla_green(p, rng):
-    """A turn at a signalised crossing reached on green; cross traffic waits at its red."""
-    w = _world(p, rng)
-    _signals(w, green=25.0)
-    _ego_route(w, p["turn"])
-    _flow(w, 2, 0, 0.8 * p["speed_limit"], p["flow_gap"], rng)
-    return w
-
-
-@scenario("VanillaSignalizedTurnEncounterRedLight", turn=TURN_LR, flow_gap=SPARSE_GAP,
-          red_left=RED_LEFT, **BASE)
-def vanilla_red(p, rng):
-    """A turn at a signalised crossing reached on red: stop at the line and wait for green."""
-    w = _world(p, rng)
-    _signals(w, red_left=p["red_left"])
-    _ego_route(w, p["turn"])
-    _flow(w, 2, 0, 0.8 * p["speed_limit"], p["flow_gap"], rng)
-    return w
-
-
-@scenario("VanillaNonSignalizedTurnEncounterStopsign", turn=TURN, flow_gap=SPARSE_GAP, **BASE)
-def vanilla_stop(p, rng):
-    """A stop sign on the ego's approach: stop at the line, then turn when the major road is clear."""
-    w = _world(p, rng, major=(0, 2))
-    j = _jn(w)
-    w.add_stop_sign(j.approaches[EGO_ARM], w.layout.lane(j.approaches[EGO_ARM]).length - 1.0)
-    _ego_route(w, p["turn"])
-    _flow(w, 2, 0, 0.8 * p["speed_limit"], p["flow_gap"], rng)
-    return w
-
-
-TIMING = Range(0.85, 1.1, default=1.0, doc="release time as a share of the time to meet a car "
-                                           "at the speed limit")
-
-
-@scenario("OppositeVehicleTakingPriority", timing=TIMING, **BASE)
-def opposite_priority(p, rng):
-    """At an unsignalised crossing where the ego has priority, a car from the right does not
-    yield and crosses in front of it."""
-    w = _world(p, rng, major=(1, 3))
-    _ego_route(w, "straight")
-    _release_crosser(w, "straight", 0, 2, 0.9 * p["speed_limit"], p["timing"], p["speed_limit"],
-                     ignore_signals=True)
-    return w
-
-
-@scenario("OppositeVehicleRunningRedLight", timing=TIMING, **BASE)
-def opposite_red(p, rng):
-    """The ego crosses on green; a car from the right runs its red light across the ego's path."""
-    w = _world(p, rng)
-    _signals(w, green=25.0)
-    _ego_route(w, "straight")
-    _release_crosser(w, "straight", 0, 2, 0.9 * p["speed_limit"], p["timing"], p["speed_limit"],
-                     ignore_signals=True)
-    return w
-
-
-@scenario("BlockedIntersection", turn=TURN, wait=Range(2.0, 6.0, default=4.0, unit="s",
-                                                        doc="how long the blocker stays once the ego waits"),
+@scenario("SignalizedJunctionLeftTurnEnterFlow", **_flow_ranges((8, 10), (16, 24), (25, 30)),
           **BASE)
-def blocked(p, rng):
-    """A car stands in the ego's exit just past the junction; stop behind it, wait until it
-    moves off, then follow."""
-    w = _world(p, rng, major=(1, 3))
-    _ego_route(w, p["turn"])
-    j = _jn(w)
-    ex = j.exits[EXIT_OF[p["turn"]]]
-    blocker = w.add_car(ex, 4.0, 0.0, route=[ex], target_speed=0.0)
-    waited = {"t": 0.0}
+def sig_left_enter(p, rng):
+    """Bench2Drive: a left turn on green into the road that an oncoming flow turning right
+    fills: yield to it and merge into it.
 
-    def near_and_standing(world: World) -> bool:
-        close = np.linalg.norm(world.ego.position - blocker.position) < 20.0
-        if close and world.ego.speed < 0.5:
-            waited["t"] += 1.0 / 20.0
-        return waited["t"] >= p["wait"]
+    Approximates: a plain four-way crossing; the flow leaves 2.5 flow_speed m into the exit."""
+    return _left_turn("SignalizedJunctionLeftTurnEnterFlow", p, rng, 2, True)
 
-    def leave(world: World) -> None:
-        blocker.target_speed = 0.8 * p["speed_limit"]
 
-    w.add_trigger(near_and_standing, leave)
-    w.scenario_zone = (40.0, 110.0)
+@scenario("NonSignalizedJunctionLeftTurnEnterFlow", **_flow_ranges((8, 10), (15, 19), (26, 30)),
+          **BASE)
+def nonsig_left_enter(p, rng):
+    """Bench2Drive: a left turn at an unsignalised crossing into the road that an oncoming flow
+    turning right fills: merge into it.
+
+    Approximates: a plain four-way crossing without priority signs; the flow leaves
+    2.5 flow_speed m into the exit."""
+    return _left_turn("NonSignalizedJunctionLeftTurnEnterFlow", p, rng, 2, False)
+
+
+def _right_turn(name: str, p: dict, rng, signalised: bool) -> World:
+    """The ego turns right into a pre-filled flow from the left entry going straight, its source
+    5 flow_speed m up its entry, its sink 3 flow_speed m past its exit."""
+    v = float(p["flow_speed"])
+    plan = _plan(name, "right", rng)
+    w = _world(p, rng, plan, approach={2: 5.0 * v}, sinks={0: 3.0 * v})
+    clock = _phased_lights(w, _flow_phases(2)) if signalised else None
+
+    def start(world: World) -> None:
+        bg, j = world.background, _jn(world)
+        bg.clear_junction()
+        bg.remove_entries([j.approaches[2]])
+        bg.remove_exits([j.exits[0]])
+        bg.push_exits(3.0 * v + 20.0)
+        if not signalised:
+            bg.stop_entries()
+        _flow(world, 2, 0, p, prefill=True)
+
+    _on_trigger(w, plan, start, clock)
+    _zone(w, plan)
     return w
 
 
-WALK_RANGES = dict(timing=TIMING, walker_speed=Range(1.2, 2.0, default=1.5, unit="m/s"), **BASE)
+@scenario("SignalizedJunctionRightTurn", **_flow_ranges((10, 14), (19, 24), (26, 38)), **BASE)
+def sig_right(p, rng):
+    """Bench2Drive: a right turn on green into a continuous flow from the left that has green
+    with the ego (5 s ego red first): merge into it.
+
+    Approximates: a plain four-way crossing; the flow leaves 3 flow_speed m into the exit."""
+    return _right_turn("SignalizedJunctionRightTurn", p, rng, True)
 
 
-@scenario("VehicleTurningRoute", turn=TURN_LR, timing=TIMING,
-          bike_speed=Range(3.0, 5.0, default=4.0, unit="m/s"), **BASE)
-def turning_bicycle(p, rng):
-    """Turning at a crossing, the ego meets a cyclist crossing the road it turns into."""
-    w = _world(p, rng)
-    _signals(w, green=25.0)
-    _ego_route(w, p["turn"])
-    _crossing_walkers(w, p["turn"], "bicycle", 1, p["bike_speed"], p["timing"], 0.7 * p["speed_limit"])
+@scenario("NonSignalizedJunctionRightTurn", **_flow_ranges((8, 14), (16, 22), (25, 30)), **BASE)
+def nonsig_right(p, rng):
+    """Bench2Drive: a right turn at an unsignalised crossing into a continuous flow from the
+    left: merge into it.
+
+    Approximates: a plain four-way crossing without priority signs."""
+    return _right_turn("NonSignalizedJunctionRightTurn", p, rng, False)
+
+
+@scenario("EnterActorFlow", **_flow_ranges((12, 19), (17, 30), (30, 39)), **BASE)
+def enter_flow(p, rng):
+    """Bench2Drive: join a dense pre-filled flow whose lanes the route enters; the scenario ends
+    at the flow's sink on the route (54-68 m in).
+
+    Approximates: a right turn from a minor road into the near lane of a major road carrying
+    the flow from the left; the sink on the route at 54-68 m."""
+    plan = _plan("EnterActorFlow", "right", rng)
+    s_sink = min(_draw(rng, (54.0, 68.0)), plan.length - 2.0)
+    sink = max(s_sink - plan.s_exit, 5.0)
+    w = _world(p, rng, plan, arms=(0, 1, 2, 3), major=(0, 2), sinks={0: sink})
+
+    def start(world: World) -> None:
+        bg, j = world.background, _jn(world)
+        bg.clear_junction()
+        bg.remove_entries([j.approaches[2]])
+        bg.push_exits(sink + 20.0)
+        bg.set_sources(False)
+        _flow(world, 2, 0, p, prefill=True)
+
+    _on_trigger(w, plan, start)
+    _zone(w, plan, plan.s_exit + sink)
     return w
 
 
-@scenario("VehicleTurningRoutePedestrian", turn=TURN_LR, **WALK_RANGES)
-def turning_pedestrian(p, rng):
-    """Turning at a crossing, the ego meets a pedestrian crossing the road it turns into."""
-    w = _world(p, rng)
-    _signals(w, green=25.0)
-    _ego_route(w, p["turn"])
-    # Timed for a car that turns at the speed limit (at 0.7 of it a blind driver passed first).
-    _crossing_walkers(w, p["turn"], "pedestrian", 1, p["walker_speed"], p["timing"],
-                      p["speed_limit"])
-    return w
+def _walker_flow(w: World, path: np.ndarray, speed: float, interval: tuple, kind: str,
+                 prefill: bool) -> None:
+    """Walkers (bicycles) along `path`, a new one at its start whenever the last is U(interval)
+    m along; pre-filled along the path at the same spacing. Those at its end leave."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    rng = w.rng
+
+    def from_s(s: float) -> np.ndarray:
+        i = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1))
+        f = (s - cum[i]) / max(seg[i], 1e-9)
+        return np.vstack([path[i] + f * (path[i + 1] - path[i]), path[i + 1:]])
+
+    state = {"last": None, "gap": _draw(rng, interval)}
+    if prefill:
+        s = cum[-1] - _draw(rng, interval)
+        while s > 0.0:
+            state["last"] = w.add_walker(from_s(s), speed, kind)
+            s -= _draw(rng, interval)
+
+    def tick(world: World) -> bool:
+        world.walkers[:] = [b for b in world.walkers if not (b.done and b.kind == kind)]
+        last = state["last"]
+        if last is None or np.linalg.norm(last.position - path[0]) > state["gap"]:
+            state["last"] = world.add_walker(path.copy(), speed, kind)
+            state["gap"] = _draw(rng, interval)
+        return False
+
+    each_tick(w, tick)
 
 
-@scenario("PedestrianCrossing", n_walkers=Range(1, 4, default=2), **WALK_RANGES)
-def pedestrian_crossing(p, rng):
-    """Going straight on green, the ego meets a group of pedestrians crossing just past the
-    junction."""
-    w = _world(p, rng)
-    _signals(w, green=25.0)
-    _ego_route(w, "straight")
-    _crossing_walkers(w, "straight", "pedestrian", int(p["n_walkers"]), p["walker_speed"],
-                      p["timing"], p["speed_limit"])
-    return w
-
-
-@scenario("CrossingBicycleFlow", n_bikes=Range(4, 8, default=6), bike_gap=Range(3.0, 6.0, default=4.0,
-                                                                                  unit="s"), **BASE)
+@scenario("CrossingBicycleFlow", **_flow_ranges((8, 12), (5, 15), (25, 30)), **BASE)
 def bicycle_flow(p, rng):
-    """Turning right on green across a bicycle path whose riders keep coming: find a gap."""
-    w = _world(p, rng)
-    _signals(w, green=30.0)
-    _ego_route(w, "right")
+    """Bench2Drive: a left turn on green across a continuous flow of oncoming bicycles on their
+    bike lane, which ignore the lights (5 s all red, then the ego green).
+
+    Approximates: the bicycles ride the oncoming road's shoulder, from 49-62 m ahead of the
+    trigger through the junction to 40 m past it."""
+    plan = _plan("CrossingBicycleFlow", "left", rng)
+    w = _world(p, rng, plan)
     j = _jn(w)
-    exit_lane = w.layout.lane(j.exits[0])
-    start, end = exit_lane.position(6.0, 30.0), exit_lane.position(6.0, -12.0)
-    d = (end - start) / np.linalg.norm(end - start)
-    v = 4.0
-    for k in range(int(p["n_bikes"])):
-        # Riders spaced by bike_gap seconds along the path, all moving from the start.
-        w.add_walker([start - d * (k * v * p["bike_gap"]), end], v, "bicycle")
-    w.scenario_zone = (40.0, 110.0)
+    clock = _phased_lights(w, [(5.0, {None: "red"}), (None, {EGO_ARM: "green", None: "red"})])
+    # Forward distance from the trigger to a point x m up arm 3's approach.
+    ahead = _draw(rng, (49.0, 62.0))
+    y_trig = float(w.route.point_at(plan.trigger)[1])
+    x = ahead - y_trig - HALF
+    src, dst = w.layout.lane(j.approaches[3]), w.layout.lane(j.exits[1])
+    lat = W / 2 + 1.0
+    path = np.array([src.position(src.length - x, lat), src.position(src.length, lat),
+                     dst.position(0.0, lat), dst.position(40.0, lat)])
+    interval = (float(p["source_dist_min"]), float(p["source_dist_max"]))
+
+    def start(world: World) -> None:
+        world.background.clear_junction()
+        world.background.stop_entries()
+        _walker_flow(world, path, float(p["flow_speed"]), interval, "bicycle", prefill=True)
+
+    _on_trigger(w, plan, start, clock)
+    _zone(w, plan)
     return w
 
 
-del Command
+@scenario("T_Junction", **BASE)
+def t_junction(p, rng):
+    """Bench2Drive: a route through a T junction with background traffic only (no scenario
+    actors); its ScenarioTimeout runs from the trigger to the route's end.
+
+    Approximates: a left turn out of the stem of a plain T junction of two-lane roads."""
+    plan = _plan("T_Junction", "left", rng)
+    w = _world(p, rng, plan, arms=(0, 1, 2), major=(0, 2))
+    _zone(w, plan, plan.length)
+    return w
+
+
+# --- the Vanilla types: the route starts at the junction (turn@ 4 m) ----------------------
+
+def _vanilla(name: str, p: dict, rng, major=()) -> tuple[World, Plan]:
+    plan = _plan(name, p["turn"], rng)
+    w = _world(p, rng, plan, major=major)
+    _zone(w, plan)
+    return w, plan
+
+
+@scenario("VanillaNonSignalizedTurn",
+          turn=Range(choices=("left", "right"), default="right", doc="the ego's manoeuvre"),
+          **BASE)
+def vanilla_nonsig(p, rng):
+    """Bench2Drive: a plain turn at an unsignalised junction, starting at it; no scenario
+    actors, only background traffic.
+
+    Approximates: a plain four-way crossing, the ego on the minor road."""
+    return _vanilla("VanillaNonSignalizedTurn", p, rng, major=(0, 2))[0]
+
+
+@scenario("VanillaSignalizedTurnEncounterGreenLight", turn=TURN_LR, **BASE)
+def vanilla_green(p, rng):
+    """Bench2Drive: a turn at a signalised junction, starting at it: the ego's light green 5 s
+    (the others red), then all red 5 s, then the normal cycle.
+
+    Approximates: a plain four-way crossing; the phases run from the route start (the trigger
+    lies 4 m in, past the stop line)."""
+    w, plan = _vanilla("VanillaSignalizedTurnEncounterGreenLight", p, rng)
+    _phased_lights(w, [(5.0, {EGO_ARM: "green", None: "red"}), (5.0, {None: "red"}),
+                       (None, "cycle")], start="route")
+    return w
+
+
+@scenario("VanillaSignalizedTurnEncounterRedLight", turn=TURN_LR, **BASE)
+def vanilla_red(p, rng):
+    """Bench2Drive: a turn at a signalised junction, starting at its red light: all red 5 s,
+    then the ego's light green (the others red).
+
+    Approximates: a plain four-way crossing; the phases run from the route start (the trigger
+    lies 4 m in, past the stop line)."""
+    w, plan = _vanilla("VanillaSignalizedTurnEncounterRedLight", p, rng)
+    _phased_lights(w, [(5.0, {None: "red"}), (None, {EGO_ARM: "green", None: "red"})],
+                   start="route")
+    return w
+
+
+@scenario("VanillaNonSignalizedTurnEncounterStopsign", turn=TURN, **BASE)
+def vanilla_stop(p, rng):
+    """Bench2Drive: a turn at a stop sign, starting at it: stop, then go; no scenario actors.
+
+    Approximates: a plain four-way crossing, the stop sign on the ego's approach."""
+    w, plan = _vanilla("VanillaNonSignalizedTurnEncounterStopsign", p, rng, major=(0, 2))
+    w.add_stop_sign(*_stop_line(w, EGO_ARM))
+    return w
+
+
+# --- sudden hazards at junctions ------------------------------------------------------------
+
+DIRECTION = {"right": 0, "left": 2, "opposite": 3}
+EV_SPEED = 60.0 / 3.6  # [m/s]
+
+
+def _entry_line_crossing(w: World, arm: int) -> np.ndarray:
+    """Where the ego's entry heading line meets that of `arm` (the junction centre for the
+    opposite arm, where the lines are parallel)."""
+    j = _jn(w)
+    a = w.layout.lane(j.approaches[EGO_ARM]).position(0, 0)
+    b = w.layout.lane(j.approaches[arm]).position(0, 0)
+    if arm == 3:
+        return np.asarray(j.center, dtype=float)
+    # Ego entry runs along y (x fixed), the side entries along x (y fixed).
+    return np.array([a[0], b[1]])
+
+
+def _opposite_vehicle(name: str, p: dict, rng, signalised: bool) -> World:
+    arm = DIRECTION[p["direction"]]
+    out = {0: 2, 2: 0, 3: 1}[arm]
+    plan = _plan(name, p["turn"], rng)
+    # The emergency vehicle leaves 10 m past its exit (when it shares the ego's exit, the ego's
+    # route goes on along a continuation lane).
+    w = _world(p, rng, plan, sinks={out: 10.0})
+    j = _jn(w)
+    clock = None
+    if signalised:
+        clock = _phased_lights(w, [(None, {EGO_ARM: "green", None: "red"})])
+    conflict = _entry_line_crossing(w, arm)
+    ev_route = _lane_route(w, arm, out)
+
+    def start(world: World) -> None:
+        bg = world.background
+        bg.clear_junction()
+        bg.remove_entries([j.approaches[arm]])
+        bg.remove_exits([j.exits[out]])
+        if not signalised:
+            bg.stop_entries()
+        app = world.layout.lane(j.approaches[arm])
+        ev = world.add_car(j.approaches[arm], app.length - 30.0, 0.0, route=ev_route,
+                           target_speed=0.0, cls=ac.EmergencyVehicle)
+        ev.ignore_signals = True
+        world.emergency.remove(ev)  # not the YieldToEmergencyVehicle check
+
+        def go(_: World) -> None:
+            ev.speed = ev.target_speed = EV_SPEED
+
+        world.when_arrival(conflict, 2.2, 12.0, go)
+
+    _on_trigger(w, plan, start, clock)
+    _zone(w, plan)
+    return w
+
+
+@scenario("OppositeVehicleTakingPriority", turn=TURN,
+          direction=Range(choices=("right", "left", "opposite"), default="right",
+                          doc="entry the emergency vehicle comes from"), **BASE)
+def opposite_priority(p, rng):
+    """Bench2Drive: at an unsignalised junction an emergency vehicle from another entry, held
+    30 m up it, drives through at 60 km/h when the ego is 2.2 s (or 12 m) from the conflict.
+
+    Approximates: a plain four-way crossing; the vehicle is a car of the emergency kind on
+    highway-env's IDM at 60 km/h that ignores the signals."""
+    return _opposite_vehicle("OppositeVehicleTakingPriority", p, rng, False)
+
+
+@scenario("OppositeVehicleRunningRedLight", turn=TURN,
+          direction=Range(choices=("right", "left", "opposite"), default="right",
+                          doc="entry the emergency vehicle comes from"), **BASE)
+def opposite_red(p, rng):
+    """Bench2Drive: the ego's light frozen green, every other red; an emergency vehicle runs its
+    red at 60 km/h when the ego is 2.2 s (or 12 m) from the conflict.
+
+    Approximates: a plain four-way crossing; the vehicle is a car of the emergency kind on
+    highway-env's IDM at 60 km/h that ignores the signals."""
+    return _opposite_vehicle("OppositeVehicleRunningRedLight", p, rng, True)
+
+
+@scenario("BlockedIntersection", turn=TURN, **BASE)
+def blocked(p, rng):
+    """Bench2Drive: a car stands with its hand brake 5 m past the route's junction exit from the
+    trigger on; 10 s after the ego comes within 13 m of it, it is removed.
+
+    Approximates: the car is a static prop of the parked kind; the crossing is a plain one."""
+    plan = _plan("BlockedIntersection", p["turn"], rng)
+    w = _world(p, rng, plan, major=(1, 3))
+    ex = _jn(w).exits[EXIT_OF[p["turn"]]]
+
+    def start(world: World) -> None:
+        world.background.clear_junction()
+        world.background.stop_entries()
+        blocker = world.add_prop_on_lane("parked", ex, 5.0)
+
+        def remove(world2: World) -> None:
+            if blocker in world2.road.objects:
+                world2.road.objects.remove(blocker)
+
+        world.when_arrival(blocker.position, 0.0, 13.0, lambda w2: w2.after(10.0, remove))
+
+    _on_trigger(w, plan, start)
+    _zone(w, plan)
+    return w
+
+
+def _crosser(w: World, lane_idx, s: float, lat0: float, lat1: float, speed: float, kind: str,
+             trigger_point, tta: float, distance: float) -> ac.Walker:
+    """A walker on a sidewalk at (s, lat0) of a lane, facing the road, released by a
+    time-to-arrival trigger to walk to lat1."""
+    lane = w.layout.lane(lane_idx)
+    walker = w.add_walker([lane.position(s, lat0), lane.position(s, lat1)], speed, kind,
+                          trigger=1e9)
+
+    def go(_: World) -> None:
+        walker.active = True
+
+    w.when_arrival(trigger_point, tta, distance, go)
+    return walker
+
+
+@scenario("VehicleTurningRoute", turn=TURN_LR, **BASE)
+def turning_bicycle(p, rng):
+    """Bench2Drive: turning at a junction, a bicycle waiting on the right sidewalk 11 m past the
+    exit crosses at 1.8 m/s when the ego is 1.8 s (or 6 m) from its crossing.
+
+    Approximates: a plain signalised crossing with the ego's road green; the sidewalk is the
+    shoulder's outer edge."""
+    plan = _plan("VehicleTurningRoute", p["turn"], rng)
+    w = _world(p, rng, plan)
+    _phased_lights(w, [(None, {EGO_ARM: "green", 3: "green", None: "red"})], start="route")
+    ex = _jn(w).exits[EXIT_OF[p["turn"]]]
+    point = w.layout.lane(ex).position(11.0, 0.0)
+    _crosser(w, ex, 11.0, SIDEWALK, -SIDEWALK, 1.8, "bicycle", point, 1.8, 6.0)
+    _zone(w, plan, plan.s_exit + 11.0 + 40.0)
+    return w
+
+
+@scenario("VehicleTurningRoutePedestrian", turn=TURN_LR, **BASE)
+def turning_pedestrian(p, rng):
+    """Bench2Drive: turning at a junction, a pedestrian crosses the exit road 0.5 m past the
+    junction at 1.8 m/s, sidewalk to sidewalk (from the near one after a left turn, the far one
+    after a right), when the ego is 2.2 s (or 6 m) away.
+
+    Approximates: a plain signalised crossing with the ego's road green; the sidewalks are the
+    shoulders' outer edges."""
+    plan = _plan("VehicleTurningRoutePedestrian", p["turn"], rng)
+    w = _world(p, rng, plan)
+    _phased_lights(w, [(None, {EGO_ARM: "green", 3: "green", None: "red"})], start="route")
+    ex = _jn(w).exits[EXIT_OF[p["turn"]]]
+    near, far = SIDEWALK, -(SIDEWALK + W)
+    lat0, lat1 = (near, far) if p["turn"] == "left" else (far, near)
+    point = w.layout.lane(ex).position(0.5, 0.0)
+    _crosser(w, ex, 0.5, lat0, lat1, 1.8, "pedestrian", point, 2.2, 6.0)
+    _zone(w, plan, plan.s_exit + 40.0)
+    return w
+
+
+@scenario("PedestrianCrossing",
+          turn=Range(choices=("right", "straight"), default="right", doc="the ego's manoeuvre"),
+          **BASE)
+def pedestrian_crossing(p, rng):
+    """Bench2Drive: three pedestrians on the right sidewalk at the last point before the
+    junction cross the road (each after 0-1.5 s, at 1.3-2 m/s) when the ego is 3.5 s (or 12 m)
+    from that point.
+
+    Approximates: a plain unsignalised crossing with the ego on the major road; the sidewalk is
+    the shoulder's outer edge."""
+    plan = _plan("PedestrianCrossing", p["turn"], rng)
+    w = _world(p, rng, plan, major=(1, 3))
+    app_idx = _jn(w).approaches[EGO_ARM]
+    app = w.layout.lane(app_idx)
+    point = app.position(app.length, 0.0)
+    walkers = []
+    for fwd, out in ((0.4, 1.5), (1.0, 2.5), (1.6, 0.5)):
+        lat0 = W / 2 + roads.SHOULDER + out
+        dist = float(np.hypot(fwd, lat0))
+        walker = w.add_walker([app.position(app.length + fwd, lat0),
+                               app.position(app.length + fwd, lat0 - 2.3 * dist)],
+                              _draw(rng, (1.3, 2.0)), "pedestrian", trigger=1e9)
+        walkers.append((walker, _draw(rng, (0.0, 1.5))))
+
+    def go(world: World) -> None:
+        world.background.clear_junction()
+        for walker, idle in walkers:
+            world.after(idle, lambda _, wk=walker: setattr(wk, "active", True))
+
+    w.when_arrival(point, 3.5, 12.0, go)
+    _zone(w, plan, plan.s_exit + 10.0)
+    return w
+
+
+# --- interurban: turn in across one flow and merge into the other ---------------------------
+
+@scenario("InterurbanAdvancedActorFlow", towns=("highway",),
+          **_flow_ranges((16, 18), (36, 42), (84, 94)), speed_limit=SPEED_HIGHWAY)
+def interurban_advanced(p, rng):
+    """Bench2Drive: turn left onto an interurban road: cross flow 1 (the near lane) and merge
+    into flow 2 (the far lane, from the lane left of flow 1's sink to the lane left of its
+    source); its end is never reached, so its ScenarioTimeout runs to the route's end.
+
+    Approximates: a left turn out of the stem of a T junction of two-lane roads at interurban
+    speed limits; no prefill, as in Bench2Drive."""
+    plan = _plan("InterurbanAdvancedActorFlow", "left", rng)
+    w = _world(p, rng, plan, arms=(0, 1, 2), major=(0, 2))
+    j = _jn(w)
+
+    def start(world: World) -> None:
+        bg = world.background
+        bg.clear_junction()
+        bg.remove_entries([j.approaches[k] for k in (0, 2)])
+        bg.remove_exits([j.exits[k] for k in (0, 1)])
+        bg.push_exits(plan.exit_need + 20.0)
+        bg.set_sources(False)
+        bg.set_opposite(False)
+        _flow(world, 2, 0, p, prefill=False)
+        _flow(world, 0, 2, p, prefill=False)
+
+    _on_trigger(w, plan, start)
+    _zone(w, plan, plan.length)
+    return w
+
+
+@scenario("MergerIntoSlowTrafficV2", towns=("highway",),
+          **_flow_ranges((10, 10), (11, 14), (30, 34)), speed_limit=SPEED_HIGHWAY)
+def merger_slow_v2(p, rng):
+    """Bench2Drive: going straight through a junction, end up in a slow pre-filled flow that
+    enters the ego's road from a side road 34-63 m to the side; the scenario ends at the flow's
+    sink, 6-8 m before the route's end.
+
+    Approximates: a plain four-way crossing; the flow turns right into the ego's exit from the
+    right arm."""
+    plan = _plan("MergerIntoSlowTrafficV2", "straight", rng)
+    lateral = _draw(rng, (34.0, 63.0))
+    sink = plan.exit_need - _draw(rng, (6.0, 8.0))
+    # The source at the far end of arm 0's approach, `lateral` m to the right of the ego lane.
+    w = _world(p, rng, plan, approach={0: lateral - HALF + W / 2}, sinks={3: sink})
+    j = _jn(w)
+
+    def start(world: World) -> None:
+        bg = world.background
+        bg.clear_junction()
+        bg.remove_entries([j.approaches[0]])
+        bg.remove_exits([j.exits[3]])
+        bg.set_sources(False)
+        _flow(world, 0, 3, p, prefill=True)
+        world.when_progress(plan.s_exit, lambda w2: w2.background.push_exits(sink + 20.0))
+
+    _on_trigger(w, plan, start)
+    _zone(w, plan, plan.s_exit + sink - 2.0)
+    return w
