@@ -6,9 +6,9 @@ import sys
 
 SCRIPT = """
 import numpy as np
-from eta_bench.scenarios.suites import load_suite
 from eta_bench.scenarios.gym import make_env
-route = [r for r in load_suite("mini").routes if r.type == "{t}"][0]
+from eta_bench.sim.world import RouteSpec
+route = RouteSpec("x", "{t}", {{}}, seed=1077)
 env = make_env(route)
 env.reset(seed=route.seed)
 rng = np.random.default_rng(7)
@@ -35,9 +35,9 @@ def test_identical_episode_logs_across_processes():
 
 def test_another_seed_gives_another_log():
     from eta_bench.scenarios.gym import make_env
-    from eta_bench.scenarios.suites import load_suite
+    from eta_bench.sim.world import RouteSpec
 
-    route = [r for r in load_suite("mini").routes if r.type == "SignalizedJunctionLeftTurn"][0]
+    route = RouteSpec("x", "SignalizedJunctionLeftTurn", {}, seed=1077)
     prints = []
     for seed in (route.seed, route.seed + 1):
         env = make_env(route)

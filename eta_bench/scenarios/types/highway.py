@@ -181,14 +181,14 @@ def highway_exit(p, rng):
 
     Approximates: a two-lane road, the ego in the left lane, the flow in the right one; the
     exit a 40 m deceleration lane and an arc of 60 m radius."""
-    turn_at = _draw(rng, (110.0, 140.0))
+    turn_at = _draw(rng, (127.0, 148.0))
     length = _draw(rng, (max(100.0, turn_at + 15.0), 166.0))
     trig = _draw(rng, (0.0, 4.0))
     x0 = _draw(rng, (26.0, 29.0)) - trig
     lead = 60.0 * np.radians(15.0)
     exit_at = x0 + turn_at - lead
     x_trig = x0 + trig
-    far = x_trig + _draw(rng, (max(73.0, exit_at - x_trig + 15.0), 145.0))
+    far = x_trig + _draw(rng, (max(73.0, exit_at - x_trig + 10.0), 145.0))
     layout = roads.exit_road(far, exit_at, 2, float(p["speed_limit"]), name=p.get("town", "exit"))
     w = World(layout, rng)
     lanes = [("e0", "e1", i) for i in range(2)]

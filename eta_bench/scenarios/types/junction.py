@@ -91,6 +91,8 @@ class Plan:
 
 
 def _plan(name: str, turn: str, rng) -> Plan:
+    if turn not in EXIT_OF:
+        raise ScenarioError(f"parameter 'turn' = {turn!r}: must be one of {sorted(EXIT_OF)}")
     f = FIGURES[name]
     turn_at = _draw(rng, f.turn)
     s_conn = max(turn_at - TURN_LEAD[turn], 1.0)
