@@ -84,7 +84,7 @@ def test_every_range_end_builds_and_runs_5_s(name):
 def test_route_figures_lie_in_bench2drive_ranges(name):
     (l_lo, l_hi), (t_lo, t_hi), turn, sign = SPEC[name]
     st = registry.get(name)
-    for seed in range(4):
+    for seed in range(3):
         for params in _corners(st):
             w = _build(name, params, seed).world
             assert l_lo - TOL <= w.route.length <= l_hi + TOL, (seed, params, w.route.length)

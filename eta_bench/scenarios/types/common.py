@@ -63,3 +63,22 @@ def route_s(w: World, point) -> float:
     """Route progress [m] of the route point nearest to `point`."""
     d = np.linalg.norm(w.route.points - np.asarray(point, dtype=float), axis=1)
     return float(w.route.s[int(np.argmin(d))])
+
+
+def draw(rng, lo_hi) -> float:
+    """A figure drawn uniformly from [lo, hi] (lo when hi <= lo)."""
+    lo, hi = lo_hi
+    return float(lo) if hi <= lo else float(rng.uniform(lo, hi))
+
+
+def flow_ranges(speed: tuple, dmin: tuple, dmax: tuple) -> dict:
+    """flow_speed and the two ends of source_dist_interval, as Bench2Drive's XML ranges give
+    them (its flow_speed is in m/s already)."""
+    return dict(
+        flow_speed=Range(float(speed[0]), float(speed[1]), default=float(np.mean(speed)),
+                         unit="m/s", doc="speed of the flow (the XML's flow_speed, in m/s)"),
+        source_dist_min=Range(float(dmin[0]), float(dmin[1]), default=float(np.mean(dmin)),
+                              unit="m", doc="lower end of source_dist_interval: a car spawns "
+                                            "once the last one is U(min, max) m away"),
+        source_dist_max=Range(float(dmax[0]), float(dmax[1]), default=float(np.mean(dmax)),
+                              unit="m", doc="upper end of source_dist_interval"))

@@ -8,8 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from eta_bench.scenarios.registry import Range, scenario
-from eta_bench.scenarios.types.common import SPEED_HIGHWAY, each_tick
-from eta_bench.scenarios.types.junction import _draw, _flow_ranges
+from eta_bench.scenarios.types.common import SPEED_HIGHWAY, draw, each_tick, flow_ranges
 from eta_bench.sim import roads
 from eta_bench.sim.world import Command, Leg, World
 
@@ -20,7 +19,7 @@ def _interval(p: dict) -> tuple[float, float]:
     return float(p["source_dist_min"]), float(p["source_dist_max"])
 
 
-@scenario("MergerIntoSlowTraffic", **_flow_ranges((9, 10), (14, 16), (33, 42)),
+@scenario("MergerIntoSlowTraffic", **flow_ranges((9, 10), (14, 16), (33, 42)),
           speed_limit=SPEED_HIGHWAY)
 def merger_slow(p, rng):
     """Bench2Drive: from an entry lane beside a two-lane road, merge into a slow pre-filled flow
@@ -29,10 +28,10 @@ def merger_slow(p, rng):
 
     Approximates: the entry lane runs parallel to the road behind a solid line for 20 m, then
     as a 60 m acceleration lane."""
-    length = _draw(rng, (138.0, 222.0))
-    trig = _draw(rng, (2.0, 6.0))
-    s_sink = length - _draw(rng, (14.0, 18.0))
-    x_trig = _draw(rng, (26.0, 29.0))  # the flow's source at x = 0
+    length = draw(rng, (138.0, 222.0))
+    trig = draw(rng, (2.0, 6.0))
+    s_sink = length - draw(rng, (14.0, 18.0))
+    x_trig = draw(rng, (26.0, 29.0))  # the flow's source at x = 0
     x0 = x_trig - trig
     merge_at, accel = x0 + 20.0, 60.0
     x_sink = x0 + s_sink
@@ -62,7 +61,7 @@ def merger_slow(p, rng):
     return w
 
 
-@scenario("InterurbanActorFlow", **_flow_ranges((15, 16), (42, 53), (78, 98)),
+@scenario("InterurbanActorFlow", **flow_ranges((15, 16), (42, 53), (78, 98)),
           speed_limit=SPEED_HIGHWAY)
 def interurban_flow(p, rng):
     """Bench2Drive: leave a two-way interurban road by a left turn across a continuous flow on
@@ -71,14 +70,14 @@ def interurban_flow(p, rng):
     Approximates: one lane each way; the exit is a 35-degree arc of 30 m radius across the
     oncoming lane; the flow's source lies 84-135 m ahead of the trigger (at least 40 m past the
     exit)."""
-    length = _draw(rng, (106.0, 159.0))
-    trig = _draw(rng, (4.0, 8.0))
+    length = draw(rng, (106.0, 159.0))
+    trig = draw(rng, (4.0, 8.0))
     radius, angle = 30.0, 35.0
     lead = radius * np.radians(15.0)
-    turn_at = _draw(rng, (77.0, min(133.0, length - 20.0)))
+    turn_at = draw(rng, (77.0, min(133.0, length - 20.0)))
     x0 = 40.0
     exit_at = x0 + turn_at - lead
-    far = max(x0 + trig + _draw(rng, (84.0, 135.0)), exit_at + 40.0)
+    far = max(x0 + trig + draw(rng, (84.0, 135.0)), exit_at + 40.0)
     arc_len = radius * np.radians(angle)
     tail_len = length - (turn_at - lead) - arc_len
     layout = roads.left_exit_road(far, exit_at, float(p["speed_limit"]), exit_angle_deg=angle,
@@ -115,9 +114,9 @@ def highway_cut_in(p, rng):
 
     Approximates: the car is a scripted body on a fixed path (its lane change 1.6 s x the speed
     limit long), its speed set every tick."""
-    length = _draw(rng, (106.0, 142.0))
-    trig = _draw(rng, (2.0, 10.0))
-    ahead = _draw(rng, (21.0, 28.0))
+    length = draw(rng, (106.0, 142.0))
+    trig = draw(rng, (2.0, 10.0))
+    ahead = draw(rng, (21.0, 28.0))
     ang = np.radians(RAMP_ANGLE)
     up_ramp = (13.0 - W) / np.sin(ang)  # [m] along the ramp, from its end
     x0 = 30.0
@@ -173,7 +172,7 @@ def highway_cut_in(p, rng):
     return w
 
 
-@scenario("HighwayExit", **_flow_ranges((10, 15), (11, 20), (33, 46)), speed_limit=SPEED_HIGHWAY)
+@scenario("HighwayExit", **flow_ranges((10, 15), (11, 20), (33, 46)), speed_limit=SPEED_HIGHWAY)
 def highway_exit(p, rng):
     """Bench2Drive: take an exit on the right across a pre-filled flow in the lane between, its
     source 26-29 m behind the trigger, its sink 73-145 m ahead past the exit; background
@@ -181,14 +180,14 @@ def highway_exit(p, rng):
 
     Approximates: a two-lane road, the ego in the left lane, the flow in the right one; the
     exit a 40 m deceleration lane and an arc of 60 m radius."""
-    turn_at = _draw(rng, (127.0, 148.0))
-    length = _draw(rng, (max(100.0, turn_at + 15.0), 166.0))
-    trig = _draw(rng, (0.0, 4.0))
-    x0 = _draw(rng, (26.0, 29.0)) - trig
+    turn_at = draw(rng, (127.0, 148.0))
+    length = draw(rng, (max(100.0, turn_at + 15.0), 166.0))
+    trig = draw(rng, (0.0, 4.0))
+    x0 = draw(rng, (26.0, 29.0)) - trig
     lead = 60.0 * np.radians(15.0)
     exit_at = x0 + turn_at - lead
     x_trig = x0 + trig
-    far = x_trig + _draw(rng, (max(73.0, exit_at - x_trig + 10.0), 145.0))
+    far = x_trig + draw(rng, (max(73.0, exit_at - x_trig + 10.0), 145.0))
     layout = roads.exit_road(far, exit_at, 2, float(p["speed_limit"]), name=p.get("town", "exit"))
     w = World(layout, rng)
     lanes = [("e0", "e1", i) for i in range(2)]

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from eta_bench.scenarios.registry import Range, ScenarioError, scenario
-from eta_bench.scenarios.types.common import SPEED_HIGHWAY, SPEED_URBAN, each_tick, turn_command
+from eta_bench.scenarios.types.common import (SPEED_HIGHWAY, SPEED_URBAN, draw, each_tick,
+                                              flow_ranges, turn_command)
 from eta_bench.sim import actors as ac
 from eta_bench.sim import roads
 from eta_bench.sim.world import Leg, World
@@ -70,11 +71,6 @@ FIGURES = {
 }
 
 
-def _draw(rng, lo_hi) -> float:
-    lo, hi = lo_hi
-    return float(lo) if hi <= lo else float(rng.uniform(lo, hi))
-
-
 @dataclass(frozen=True)
 class Plan:
     """Where things lie along the ego's route [m of route progress]."""
@@ -94,11 +90,11 @@ def _plan(name: str, turn: str, rng) -> Plan:
     if turn not in EXIT_OF:
         raise ScenarioError(f"parameter 'turn' = {turn!r}: must be one of {sorted(EXIT_OF)}")
     f = FIGURES[name]
-    turn_at = _draw(rng, f.turn)
+    turn_at = draw(rng, f.turn)
     s_conn = max(turn_at - TURN_LEAD[turn], 1.0)
-    trigger = _draw(rng, f.trigger)
+    trigger = draw(rng, f.trigger)
     lo = max(f.length[0], s_conn + CONN_LEN[turn] + 12.0)
-    length = _draw(rng, (lo, max(lo, f.length[1])))
+    length = draw(rng, (lo, max(lo, f.length[1])))
     return Plan(turn, trigger, s_conn, length, length - s_conn - CONN_LEN[turn])
 
 
@@ -213,18 +209,6 @@ TURN = Range(choices=("left", "right", "straight"), default="left", doc="the ego
 TURN_LR = Range(choices=("left", "right"), default="left", doc="the ego's manoeuvre")
 
 
-def _flow_ranges(speed: tuple, dmin: tuple, dmax: tuple) -> dict:
-    """flow_speed and the source distance interval, as Bench2Drive's XML ranges give them."""
-    return dict(
-        flow_speed=Range(float(speed[0]), float(speed[1]), default=float(np.mean(speed)),
-                         unit="m/s", doc="speed of the flow (the XML's flow_speed, in m/s)"),
-        source_dist_min=Range(float(dmin[0]), float(dmin[1]), default=float(np.mean(dmin)),
-                              unit="m", doc="lower end of source_dist_interval: a car spawns "
-                                            "once the last one is U(min, max) m away"),
-        source_dist_max=Range(float(dmax[0]), float(dmax[1]), default=float(np.mean(dmax)),
-                              unit="m", doc="upper end of source_dist_interval"))
-
-
 def _left_turn_messages(w: World, src: int, sink: int, sink_dist: float, stop: bool) -> None:
     bg, j = w.background, _jn(w)
     bg.clear_junction()
@@ -260,7 +244,7 @@ def _left_turn(name: str, p: dict, rng, flow_to: int, signalised: bool) -> World
     return w
 
 
-@scenario("SignalizedJunctionLeftTurn", **_flow_ranges((9, 11), (15, 24), (25, 28)), **BASE)
+@scenario("SignalizedJunctionLeftTurn", **flow_ranges((9, 11), (15, 24), (25, 28)), **BASE)
 def sig_left(p, rng):
     """Bench2Drive: an unprotected left turn on green across a continuous oncoming flow (source
     and ego green after 5 s of ego red).
@@ -269,7 +253,7 @@ def sig_left(p, rng):
     return _left_turn("SignalizedJunctionLeftTurn", p, rng, 1, True)
 
 
-@scenario("NonSignalizedJunctionLeftTurn", **_flow_ranges((8, 11), (15, 24), (25, 30)), **BASE)
+@scenario("NonSignalizedJunctionLeftTurn", **flow_ranges((8, 11), (15, 24), (25, 30)), **BASE)
 def nonsig_left(p, rng):
     """Bench2Drive: a left turn at an unsignalised crossing across a continuous oncoming flow
     that does not yield.
@@ -278,7 +262,7 @@ def nonsig_left(p, rng):
     return _left_turn("NonSignalizedJunctionLeftTurn", p, rng, 1, False)
 
 
-@scenario("SignalizedJunctionLeftTurnEnterFlow", **_flow_ranges((8, 10), (16, 24), (25, 30)),
+@scenario("SignalizedJunctionLeftTurnEnterFlow", **flow_ranges((8, 10), (16, 24), (25, 30)),
           **BASE)
 def sig_left_enter(p, rng):
     """Bench2Drive: a left turn on green into the road that an oncoming flow turning right
@@ -288,7 +272,7 @@ def sig_left_enter(p, rng):
     return _left_turn("SignalizedJunctionLeftTurnEnterFlow", p, rng, 2, True)
 
 
-@scenario("NonSignalizedJunctionLeftTurnEnterFlow", **_flow_ranges((8, 10), (15, 19), (26, 30)),
+@scenario("NonSignalizedJunctionLeftTurnEnterFlow", **flow_ranges((8, 10), (15, 19), (26, 30)),
           **BASE)
 def nonsig_left_enter(p, rng):
     """Bench2Drive: a left turn at an unsignalised crossing into the road that an oncoming flow
@@ -322,7 +306,7 @@ def _right_turn(name: str, p: dict, rng, signalised: bool) -> World:
     return w
 
 
-@scenario("SignalizedJunctionRightTurn", **_flow_ranges((10, 14), (19, 24), (26, 38)), **BASE)
+@scenario("SignalizedJunctionRightTurn", **flow_ranges((10, 14), (19, 24), (26, 38)), **BASE)
 def sig_right(p, rng):
     """Bench2Drive: a right turn on green into a continuous flow from the left that has green
     with the ego (5 s ego red first): merge into it.
@@ -331,7 +315,7 @@ def sig_right(p, rng):
     return _right_turn("SignalizedJunctionRightTurn", p, rng, True)
 
 
-@scenario("NonSignalizedJunctionRightTurn", **_flow_ranges((8, 14), (16, 22), (25, 30)), **BASE)
+@scenario("NonSignalizedJunctionRightTurn", **flow_ranges((8, 14), (16, 22), (25, 30)), **BASE)
 def nonsig_right(p, rng):
     """Bench2Drive: a right turn at an unsignalised crossing into a continuous flow from the
     left: merge into it.
@@ -340,7 +324,7 @@ def nonsig_right(p, rng):
     return _right_turn("NonSignalizedJunctionRightTurn", p, rng, False)
 
 
-@scenario("EnterActorFlow", **_flow_ranges((12, 19), (17, 30), (30, 39)), **BASE)
+@scenario("EnterActorFlow", **flow_ranges((12, 19), (17, 30), (30, 39)), **BASE)
 def enter_flow(p, rng):
     """Bench2Drive: join a dense pre-filled flow whose lanes the route enters; the scenario ends
     at the flow's sink on the route (54-68 m in).
@@ -348,7 +332,7 @@ def enter_flow(p, rng):
     Approximates: a right turn from a minor road into the near lane of a major road carrying
     the flow from the left; the sink on the route at 54-68 m."""
     plan = _plan("EnterActorFlow", "right", rng)
-    s_sink = min(_draw(rng, (54.0, 68.0)), plan.length - 2.0)
+    s_sink = min(draw(rng, (54.0, 68.0)), plan.length - 2.0)
     sink = max(s_sink - plan.s_exit, 5.0)
     w = _world(p, rng, plan, arms=(0, 1, 2, 3), major=(0, 2), sinks={0: sink})
 
@@ -378,25 +362,25 @@ def _walker_flow(w: World, path: np.ndarray, speed: float, interval: tuple, kind
         f = (s - cum[i]) / max(seg[i], 1e-9)
         return np.vstack([path[i] + f * (path[i + 1] - path[i]), path[i + 1:]])
 
-    state = {"last": None, "gap": _draw(rng, interval)}
+    state = {"last": None, "gap": draw(rng, interval)}
     if prefill:
-        s = cum[-1] - _draw(rng, interval)
+        s = cum[-1] - draw(rng, interval)
         while s > 0.0:
             state["last"] = w.add_walker(from_s(s), speed, kind)
-            s -= _draw(rng, interval)
+            s -= draw(rng, interval)
 
     def tick(world: World) -> bool:
         world.walkers[:] = [b for b in world.walkers if not (b.done and b.kind == kind)]
         last = state["last"]
         if last is None or np.linalg.norm(last.position - path[0]) > state["gap"]:
             state["last"] = world.add_walker(path.copy(), speed, kind)
-            state["gap"] = _draw(rng, interval)
+            state["gap"] = draw(rng, interval)
         return False
 
     each_tick(w, tick)
 
 
-@scenario("CrossingBicycleFlow", **_flow_ranges((8, 12), (5, 15), (25, 30)), **BASE)
+@scenario("CrossingBicycleFlow", **flow_ranges((8, 12), (5, 15), (25, 30)), **BASE)
 def bicycle_flow(p, rng):
     """Bench2Drive: a left turn on green across a continuous flow of oncoming bicycles on their
     bike lane, which ignore the lights (5 s all red, then the ego green).
@@ -408,7 +392,7 @@ def bicycle_flow(p, rng):
     j = _jn(w)
     clock = _phased_lights(w, [(5.0, {None: "red"}), (None, {EGO_ARM: "green", None: "red"})])
     # Forward distance from the trigger to a point x m up arm 3's approach.
-    ahead = _draw(rng, (49.0, 62.0))
+    ahead = draw(rng, (49.0, 62.0))
     y_trig = float(w.route.point_at(plan.trigger)[1])
     x = ahead - y_trig - HALF
     src, dst = w.layout.lane(j.approaches[3]), w.layout.lane(j.exits[1])
@@ -673,8 +657,8 @@ def pedestrian_crossing(p, rng):
         dist = float(np.hypot(fwd, lat0))
         walker = w.add_walker([app.position(app.length + fwd, lat0),
                                app.position(app.length + fwd, lat0 - 2.3 * dist)],
-                              _draw(rng, (1.3, 2.0)), "pedestrian", trigger=1e9)
-        walkers.append((walker, _draw(rng, (0.0, 1.5))))
+                              draw(rng, (1.3, 2.0)), "pedestrian", trigger=1e9)
+        walkers.append((walker, draw(rng, (0.0, 1.5))))
 
     def go(world: World) -> None:
         world.background.clear_junction()
@@ -689,7 +673,7 @@ def pedestrian_crossing(p, rng):
 # --- interurban: turn in across one flow and merge into the other ---------------------------
 
 @scenario("InterurbanAdvancedActorFlow", towns=("highway",),
-          **_flow_ranges((16, 18), (36, 42), (84, 94)), speed_limit=SPEED_HIGHWAY)
+          **flow_ranges((16, 18), (36, 42), (84, 94)), speed_limit=SPEED_HIGHWAY)
 def interurban_advanced(p, rng):
     """Bench2Drive: turn left onto an interurban road: cross flow 1 (the near lane) and merge
     into flow 2 (the far lane, from the lane left of flow 1's sink to the lane left of its
@@ -718,7 +702,7 @@ def interurban_advanced(p, rng):
 
 
 @scenario("MergerIntoSlowTrafficV2", towns=("highway",),
-          **_flow_ranges((10, 10), (11, 14), (30, 34)), speed_limit=SPEED_HIGHWAY)
+          **flow_ranges((10, 10), (11, 14), (30, 34)), speed_limit=SPEED_HIGHWAY)
 def merger_slow_v2(p, rng):
     """Bench2Drive: going straight through a junction, end up in a slow pre-filled flow that
     enters the ego's road from a side road 34-63 m to the side; the scenario ends at the flow's
@@ -727,8 +711,8 @@ def merger_slow_v2(p, rng):
     Approximates: a plain four-way crossing; the flow turns right into the ego's exit from the
     right arm."""
     plan = _plan("MergerIntoSlowTrafficV2", "straight", rng)
-    lateral = _draw(rng, (34.0, 63.0))
-    sink = plan.exit_need - _draw(rng, (6.0, 8.0))
+    lateral = draw(rng, (34.0, 63.0))
+    sink = plan.exit_need - draw(rng, (6.0, 8.0))
     # The source at the far end of arm 0's approach, `lateral` m to the right of the ego lane.
     w = _world(p, rng, plan, approach={0: lateral - HALF + W / 2}, sinks={3: sink})
     j = _jn(w)
