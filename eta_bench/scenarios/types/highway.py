@@ -104,6 +104,7 @@ def interurban_flow(p, rng):
 
 
 RAMP_ANGLE = 12.0  # [deg]
+CUT_TIME = 0.3 + 2.0 + 3.0  # [s] in its lane, changing lane, in the ego's lane: then it leaves
 
 
 @scenario("HighwayCutIn", speed_limit=SPEED_HIGHWAY)
@@ -151,17 +152,20 @@ def highway_cut_in(p, rng):
         bg.remove_entries([("r0", "m1", 0)])
         bg.push_exits(170.0)
         car = world.add_walker(path, 0.0, "vehicle")
+        cut = {"t": None}
 
         def pace(wd: World) -> bool:
-            if car.done:
+            if car.done or (cut["t"] is not None and wd.time - cut["t"] > CUT_TIME):
                 wd.walkers[:] = [x for x in wd.walkers if x is not car]
                 return True
             v_ego = float(wd.ego.speed)
             ego_left = merge_s - wd.ego_progress
-            if car.s < paced_to and ego_left > 0.5:
+            if cut["t"] is None and car.s < paced_to and ego_left > 0.5:
                 t = ego_left / max(v_ego, 0.5)
                 car.cruise_speed = float(np.clip((paced_to - car.s) / t, 0.0, 40.0))
-            else:
+            elif cut["t"] is None:
+                # The lane change, at 80 % of the ego's speed then; gone 5.3 s later.
+                cut["t"] = wd.time
                 car.cruise_speed = 0.8 * v_ego
             return False
 
