@@ -31,6 +31,9 @@ CONN_LEN = {"left": np.pi / 2 * (HALF + W / 2), "right": np.pi / 2 * (HALF - W /
             "straight": 2 * HALF}
 TURN_LEAD = {"left": np.radians(15) * (HALF + W / 2), "right": np.radians(15) * (HALF - W / 2),
              "straight": 0.0}
+# [m] the least route distance to the connector: the ego's front 0.2 m behind the stop line
+# (1 m before the junction), so that a light or sign at the start still applies to it.
+MIN_CONN = 1.0 + ac.EgoVehicle.LENGTH / 2 + 0.2
 
 
 @dataclass(frozen=True)
@@ -91,7 +94,7 @@ def _plan(name: str, turn: str, rng) -> Plan:
         raise ScenarioError(f"parameter 'turn' = {turn!r}: must be one of {sorted(EXIT_OF)}")
     f = FIGURES[name]
     turn_at = draw(rng, f.turn)
-    s_conn = max(turn_at - TURN_LEAD[turn], 1.0)
+    s_conn = max(turn_at - TURN_LEAD[turn], MIN_CONN)
     trigger = draw(rng, f.trigger)
     lo = max(f.length[0], s_conn + CONN_LEN[turn] + 12.0)
     length = draw(rng, (lo, max(lo, f.length[1])))
@@ -449,7 +452,8 @@ def vanilla_green(p, rng):
     (the others red), then all red 5 s, then the normal cycle.
 
     Approximates: a plain four-way crossing; the phases run from the route start (the trigger
-    lies 4 m in, past the stop line)."""
+    lies 4 m in, past the stop line); the route starts with the ego's front 0.2 m behind the
+    stop line (turn@ 4-6 m)."""
     w, plan = _vanilla("VanillaSignalizedTurnEncounterGreenLight", p, rng)
     _phased_lights(w, [(5.0, {EGO_ARM: "green", None: "red"}), (5.0, {None: "red"}),
                        (None, "cycle")], start="route")
@@ -462,7 +466,8 @@ def vanilla_red(p, rng):
     then the ego's light green (the others red).
 
     Approximates: a plain four-way crossing; the phases run from the route start (the trigger
-    lies 4 m in, past the stop line)."""
+    lies 4 m in, past the stop line); the route starts with the ego's front 0.2 m behind the
+    stop line (turn@ 4-6 m)."""
     w, plan = _vanilla("VanillaSignalizedTurnEncounterRedLight", p, rng)
     _phased_lights(w, [(5.0, {None: "red"}), (None, {EGO_ARM: "green", None: "red"})],
                    start="route")
@@ -473,7 +478,8 @@ def vanilla_red(p, rng):
 def vanilla_stop(p, rng):
     """Bench2Drive: a turn at a stop sign, starting at it: stop, then go; no scenario actors.
 
-    Approximates: a plain four-way crossing, the stop sign on the ego's approach."""
+    Approximates: a plain four-way crossing, the stop sign on the ego's approach; the route
+    starts with the ego's front 0.2 m behind the stop line (turn@ 4-6 m)."""
     w, plan = _vanilla("VanillaNonSignalizedTurnEncounterStopsign", p, rng, major=(0, 2))
     w.add_stop_sign(*_stop_line(w, EGO_ARM))
     return w
