@@ -59,12 +59,6 @@ def each_tick(w: World, fn) -> None:
     w.add_trigger(lambda world: bool(fn(world)), lambda world: None)
 
 
-def route_s(w: World, point) -> float:
-    """Route progress [m] of the route point nearest to `point`."""
-    d = np.linalg.norm(w.route.points - np.asarray(point, dtype=float), axis=1)
-    return float(w.route.s[int(np.argmin(d))])
-
-
 def draw(rng, lo_hi) -> float:
     """A figure drawn uniformly from [lo, hi] (lo when hi <= lo)."""
     lo, hi = lo_hi
