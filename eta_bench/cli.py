@@ -72,7 +72,9 @@ def cmd_scenarios(a) -> int:
         return 0
     types = registry.all_types()
     rows = [{"type": n, "abilities": list(st.abilities),
-             "params": {k: rg.describe() for k, rg in st.ranges.items()}} for n, st in types.items()]
+             "params": {k: rg.describe() for k, rg in st.ranges.items()},
+             "bench2drive": st.bench2drive, "approximates": st.approximates}
+            for n, st in types.items()]
     if a.json:
         print(json.dumps(rows, indent=1))
     else:

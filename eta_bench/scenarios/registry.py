@@ -61,6 +61,18 @@ class ScenarioType:
     def abilities(self) -> tuple[str, ...]:
         return abilities_of(self.name)
 
+    @property
+    def bench2drive(self) -> str:
+        """What Bench2Drive's version of the type does: the docstring's `Bench2Drive:`
+        paragraph ("" without one)."""
+        return _paragraph(self.doc, "Bench2Drive:")
+
+    @property
+    def approximates(self) -> str:
+        """What this builder does differently from Bench2Drive's, and why: the docstring's
+        `Approximates:` paragraph ("" without one)."""
+        return _paragraph(self.doc, "Approximates:")
+
     def defaults(self) -> dict:
         return {k: r.default for k, r in self.ranges.items()}
 
@@ -80,6 +92,15 @@ class ScenarioType:
 
     def sample_params(self, rng: np.random.Generator) -> dict:
         return {k: r.sample(rng) for k, r in sorted(self.ranges.items())}
+
+
+def _paragraph(doc: str, label: str) -> str:
+    """The docstring paragraph that starts with `label`, without it, on one line."""
+    for para in doc.split("\n\n"):
+        text = " ".join(line.strip() for line in para.strip().splitlines())
+        if text.startswith(label):
+            return text[len(label):].strip()
+    return ""
 
 
 REGISTRY: dict[str, ScenarioType] = {}

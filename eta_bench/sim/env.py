@@ -158,7 +158,8 @@ class EtaEnv(AbstractEnv):
         a = np.clip(np.nan_to_num(np.asarray(action, dtype=float).reshape(2)), -1.0, 1.0)
         w = self.world
         w.pre_step()
-        self.action_type.act(a)
+        u = a if w.control_noise is None else np.clip(w.control_noise(w, a), -1.0, 1.0)
+        self.action_type.act(u)
         self.road.act()
         self.road.step(DT)
         for v in self.road.vehicles:

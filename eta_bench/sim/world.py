@@ -223,6 +223,9 @@ class World:
         self.ego_progress = 0.0  # kept up to date by the event monitor
         self._ground_extra: list[sc.GroundPolygon] = []
         self.background = BackgroundTraffic(self)  # Bench2Drive's BackgroundActivity (spec R1)
+        # Optional callable (world, control) -> control: noise on the ego's control
+        # (ControlLoss); EtaEnv applies it each tick.
+        self.control_noise: Callable[["World", np.ndarray], np.ndarray] | None = None
 
     # --- building -------------------------------------------------------------------------
 

@@ -51,3 +51,30 @@ def oncoming_stream(w: World, lane, length: float, speed: float, headway: float,
 
 def turn_command(turn: str) -> Command:
     return {"left": Command.LEFT, "right": Command.RIGHT, "straight": Command.STRAIGHT}[turn]
+
+
+def point_flow(w: World, lane, s_source: float, speed: float, spacing: tuple[float, float],
+               rng, make=None) -> dict:
+    """Bench2Drive's ActorFlow from a point: a car is placed on `lane` at s_source [m] whenever
+    the last one is more than U(spacing) [m] away from it; the cars follow the lane to its end,
+    where they leave. `make(world)` builds a car instead of a plain TrafficCar. Returns the
+    flow's state: set its "on" to False to stop it."""
+    src = w.layout.lane(lane).position(s_source, 0.0)
+    state = {"on": True, "last": None, "gap": float(rng.uniform(*spacing))}
+
+    def due(world: World) -> bool:
+        if not state["on"]:
+            return False
+        if float(np.linalg.norm(world.ego.position - src)) < 8.0:
+            return False  # never onto the ego
+        last = state["last"]
+        return last is None or last not in world.road.vehicles or float(
+            np.linalg.norm(last.position - src)) > state["gap"]
+
+    def spawn(world: World) -> None:
+        state["last"] = make(world) if make else world.add_car(lane, s_source, speed, route=[lane])
+        state["gap"] = float(rng.uniform(*spacing))
+        world.add_trigger(due, spawn)  # one-shot triggers, chained: the next car
+
+    w.add_trigger(due, spawn)
+    return state
