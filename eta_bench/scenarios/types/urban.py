@@ -718,9 +718,15 @@ def yield_ev(p, rng):
 # --- give way ------------------------------------------------------------------------------------
 
 class InvadingCar(ac.TrafficCar):
-    """An oncoming car that keeps `offset` m off its lane centre (+: its right)."""
+    """An oncoming car that keeps `offset` m off its lane centre (+: its right), and drives
+    past the cones at its lane's side (highway-env's IDM would take them for leaders)."""
 
     offset = 0.0  # [m]
+
+    def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
+        if isinstance(front_vehicle, ac.StaticProp):
+            front_vehicle = None
+        return super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
 
     def steering_control(self, target_lane_index) -> float:
         lane = self.road.network.get_lane(target_lane_index)

@@ -1,0 +1,157 @@
+"""The urban builders against Bench2Drive's figures (spec b2d-scenarios.md sections 1-4)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eta_bench.record import DT, EventKind
+from eta_bench.scenarios import registry
+from eta_bench.scenarios.gym import make_env
+from eta_bench.scenarios.registry import ScenarioError
+from eta_bench.scenarios.types import urban
+from eta_bench.sim import actors as ac
+from eta_bench.sim.world import RouteSpec
+
+URBAN = sorted(n for n, st in registry.all_types().items()
+               if st.builder.__module__ == urban.__name__)
+
+# Bench2Drive's route figures per type [spec]: route length L, trigger position along the
+# route, and where its first scenario actor stands past the trigger (None: no actor of its own
+# placed at build time): (L lo, L hi, trig lo, trig hi, (kind, lo, hi) or None).
+SPEC = {
+    "Accident": (102, 134, 10, 14, ("emergency", 40, 44)),
+    "AccidentTwoWays": (104, 134, 10, 14, ("emergency", 40, 44)),
+    "ConstructionObstacle": (134, 146, 10, 14, ("debris", 42, 47)),  # debris at C + 2
+    "ConstructionObstacleTwoWays": (108, 134, 10, 14, ("debris", 42, 47)),
+    "ParkedObstacle": (134, 143, 10, 12, ("parked", 40, 43)),
+    "ParkedObstacleTwoWays": (102, 134, 10, 14, ("parked", 40, 44)),
+    "HazardAtSideLane": (120, 156, 10, 18, ("bicycle", 41, 45)),
+    "HazardAtSideLaneTwoWays": (132, 136, 10, 12, ("bicycle", 41, 45)),
+    "VehicleOpensDoorTwoWays": (102, 134, 10, 14, ("parked", 37, 59)),
+    "ControlLoss": (102, 134, 10, 14, None),
+    "HardBreakRoute": (102, 146, 12, 14, None),
+    "DynamicObjectCrossing": (134, 135, 10, 12, ("parked", 40, 50)),  # the blocker
+    "ParkingCrossingPedestrian": (104, 134, 10, 14, ("parked", 36, 45)),
+    "ParkingCutIn": (134, 137, 12, 14, ("parked", 28, 28)),
+    "StaticCutIn": (134, 139, 10, 14, ("parked", 40, 45)),
+    "YieldToEmergencyVehicle": (96, 105, 10, 10, None),
+    "InvadingTurn": (100, 114, 10, 14, ("cone", 65, 75)),  # the cone farthest out: source - 15
+    "SequentialLaneChange": (117, 122, 0, 0, None),
+    "ParkingExit": (132, 136, 0, 0, ("parked", -9, -9)),  # the car behind the ego
+}
+
+
+def _env(name: str, params: dict | None = None, seed: int = 3):
+    st = registry.get(name)
+    env = make_env(RouteSpec("x", name, dict(params or {}), seed=seed, town=st.towns[0]))
+    env.reset(seed=seed)
+    return env
+
+
+def _ends(rg):
+    return list(rg.choices) if rg.choices else [rg.lo, rg.default, rg.hi]
+
+
+def test_every_urban_type_is_covered():
+    assert sorted(SPEC) == URBAN
+
+
+@pytest.mark.parametrize("name", URBAN)
+def test_builds_and_drives_at_every_end_of_every_range(name):
+    st = registry.get(name)
+    for key, rg in st.ranges.items():
+        for value in _ends(rg):
+            env = _env(name, {key: value})
+            for _ in range(int(5.0 / DT)):  # 5 s
+                env.tick([0.3, 0.0])
+            assert env.world.time == pytest.approx(5.0), (key, value)
+
+
+def _station(actor) -> float:
+    """Route progress abreast of an actor: every urban route runs along +x from X0."""
+    return float(actor.position[0]) - urban.X0
+
+
+@pytest.mark.parametrize("name", URBAN)
+def test_route_trigger_and_actors_lie_in_bench2drive_ranges(name):
+    L_lo, L_hi, t_lo, t_hi, actor = SPEC[name]
+    st = registry.get(name)
+    for end in ("lo", "hi"):
+        params = {k: getattr(rg, end) for k, rg in st.ranges.items() if not rg.choices}
+        w = _env(name, params).world
+        assert L_lo - 1.0 <= w.route.length <= L_hi + 1.0
+        trig = w.scenario_zone[0]
+        assert t_lo <= trig <= t_hi
+        assert w.scenario_zone[1] > trig
+        if actor is None:
+            continue
+        kind, lo, hi = actor
+        found = [_station(a) - trig for a in w.actors() if ac.actor_kind(a) == kind]
+        assert found, f"no {kind} in {name}"
+        first = max(found) if name == "InvadingTurn" else min(found)
+        assert lo - 0.5 <= first <= hi + 0.5, (end, first)
+
+
+def test_emergency_vehicle_starts_behind_the_trigger_by_distance():
+    for d in (26.0, 30.0):
+        env = _env("YieldToEmergencyVehicle", {"distance": d})
+        while not env.world.emergency:
+            env.tick([0.5, 0.0])
+        ev = env.world.emergency[0]
+        assert _station(ev) == pytest.approx(10.0 - d, abs=0.5)
+
+
+def test_a_geometry_the_builder_cannot_make_names_the_parameter():
+    st = registry.get("Accident")
+    params = dict(st.defaults(), length=60.0)
+    with pytest.raises(ScenarioError, match=r"^parameter 'length' = 60 too short") as e:
+        st.builder(params, np.random.default_rng(0))
+    assert "\n" not in str(e.value)
+
+
+def _debris_points(trig: float) -> np.ndarray:
+    return np.array([[urban.X0 + trig + s, 0.0] for s in urban.DEBRIS])
+
+
+def test_control_loss_noise_acts_only_within_2_m_of_debris():
+    env = _env("ControlLoss")
+    w = env.world
+    pts = _debris_points(w.scenario_zone[0])
+    assert not [a for a in w.actors() if ac.actor_kind(a) != "vehicle"]  # no lead car, no prop
+    near_steer, far_steer = [], []
+    for _ in range(int(14.0 / DT)):
+        d = np.min(np.linalg.norm(pts - w.ego.position, axis=1))  # where the control applies
+        env.tick([0.5 if w.ego.speed < 8.0 else 0.0, 0.0])
+        (near_steer if d <= urban.NOISE_RADIUS else far_steer).append(w.ego.action["steering"])
+    assert len(near_steer) >= 3
+    assert all(s != 0.0 for s in near_steer)
+    # Steering comes only from the noise: it is 0 until the first debris.
+    assert far_steer[0] == 0.0 and sum(s == 0.0 for s in far_steer) > len(far_steer) // 2
+    noise = np.abs(near_steer) / (np.pi / 4)
+    assert np.all(noise < 0.055 + 5 * 0.015)
+
+
+def _drive_lateral(env, y_target: float, speed: float = 6.0, seconds: float = 25.0):
+    """Hold a lateral position (y right of the route's +x) at a set speed; returns the vehicle
+    collisions and how many oncoming cars passed beside the ego."""
+    w = env.world
+    passed = set()
+    for _ in range(int(seconds / DT)):
+        e = w.ego
+        steer = np.clip(0.6 * (y_target - e.position[1]) - 2.0 * e.heading, -1, 1)
+        env.tick([np.clip(speed - e.speed, -1, 1), steer])
+        for v in w.road.vehicles:
+            if isinstance(v, urban.InvadingCar) and abs(v.position[0] - e.position[0]) < 3.0:
+                passed.add(id(v))
+    hits = [e for e in env.monitor.events if e.kind == EventKind.COLLISION_VEHICLE]
+    return hits, len(passed)
+
+
+def test_invading_cars_leave_room_for_a_right_hugging_and_a_centred_pass():
+    hits, n = _drive_lateral(_env("InvadingTurn", {"offset": 0.34}), 0.4)
+    assert n >= 2 and not hits
+    hits, n = _drive_lateral(_env("InvadingTurn", {"offset": 0.25}), 0.0)
+    assert n >= 2 and not hits
+    # They do invade: an ego at the left of its lane meets them.
+    hits, n = _drive_lateral(_env("InvadingTurn", {"offset": 0.25}), -0.9)
+    assert hits
