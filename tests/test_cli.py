@@ -28,7 +28,8 @@ def test_scenarios_lists_types_and_suites_as_json():
     res = cli("scenarios", "--json")
     assert res.returncode == 0
     types = json.loads(res.stdout)
-    assert len(types) == 44 and {"type", "abilities"} <= set(types[0])
+    assert len(types) == 44 and {"type", "abilities", "approximates"} <= set(types[0])
+    assert {t["type"]: t["approximates"] for t in types}["ControlLoss"].startswith("the debris")
     res = cli("scenarios", "--suite", "smoke", "--json")
     routes = json.loads(res.stdout)
     assert res.returncode == 0 and {"route_id", "type"} <= set(routes[0]) and len(routes) >= 3

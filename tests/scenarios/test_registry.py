@@ -28,6 +28,21 @@ def test_all_44_bench2drive_types_have_a_builder():
     assert sum(len(registry.get(t).abilities) == 2 for t in TYPES) == 14
 
 
+def test_every_type_says_what_it_approximates():
+    # The builder docstring's `Bench2Drive:` and `Approximates:` paragraphs.
+    assert len(TYPES) == 44
+    missing = [n for n in TYPES if not registry.get(n).approximates]
+    assert not missing, f"no Approximates: paragraph: {missing}"
+    assert not [n for n in TYPES if not registry.get(n).bench2drive]
+
+
+def test_approximates_is_the_docstring_paragraph_on_one_line():
+    st = registry.ScenarioType("X", lambda p, r: None, doc="Bench2Drive: one\n    two.\n\n"
+                               "    Approximates: three\n    four.\n\n    More.")
+    assert st.bench2drive == "one two." and st.approximates == "three four."
+    assert registry.ScenarioType("Y", lambda p, r: None, doc="Plain.").approximates == ""
+
+
 @pytest.mark.parametrize("name", TYPES)
 def test_gymnasium_env_checker(name):
     register_all()

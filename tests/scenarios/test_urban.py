@@ -19,8 +19,8 @@ URBAN = sorted(n for n, st in registry.all_types().items()
 # route, and where its first scenario actor stands past the trigger (None: no actor of its own
 # placed at build time): (L lo, L hi, trig lo, trig hi, (kind, lo, hi) or None).
 SPEC = {
-    "Accident": (102, 134, 10, 14, ("emergency", 40, 44)),
-    "AccidentTwoWays": (104, 134, 10, 14, ("emergency", 40, 44)),
+    "Accident": (102, 134, 10, 14, ("accident", 40, 44)),
+    "AccidentTwoWays": (104, 134, 10, 14, ("accident", 40, 44)),
     "ConstructionObstacle": (134, 146, 10, 14, ("debris", 42, 47)),  # debris at C + 2
     "ConstructionObstacleTwoWays": (108, 134, 10, 14, ("debris", 42, 47)),
     "ParkedObstacle": (134, 143, 10, 12, ("parked", 40, 43)),
@@ -155,3 +155,31 @@ def test_invading_cars_leave_room_for_a_right_hugging_and_a_centred_pass():
     # They do invade: an ego at the left of its lane meets them.
     hits, n = _drive_lateral(_env("InvadingTurn", {"offset": 0.25}), -0.9)
     assert hits
+
+
+def test_point_flow_spaces_its_cars_by_the_interval_and_removes_them_at_the_sink():
+    from eta_bench.scenarios.types.common import PointFlow
+    from eta_bench.sim import roads
+    from eta_bench.sim.world import Leg, World
+
+    w = World(roads.straight_road(300.0, 1, 1), np.random.default_rng(0))
+    w.set_route([Leg(("a", "b", 0), 0.0, 20.0)])
+    w.spawn_ego()
+    flow = PointFlow(w, ("b", "a", 0), 50.0, 200.0, 10.0, (30.0, 60.0), w.rng)
+    gaps, seen = [], set()
+    for _ in range(int(60.0 / DT)):
+        n = len(flow.cars)
+        w.pre_step()
+        if len(flow.cars) > n and n:
+            gaps.append(float(np.linalg.norm(flow.cars[-2].position - flow.src)))
+        w.road.act()
+        w.road.step(DT)
+        w.post_step()
+        seen.update(id(c) for c in flow.cars)
+        for c in flow.cars:
+            assert w.layout.lane(("b", "a", 0)).local_coordinates(c.position)[0] < 200.0
+    assert len(gaps) >= 8
+    assert 30.0 <= min(gaps) and max(gaps) <= 60.0 + 10.0 * DT + 1e-6
+    assert len(flow.cars) < len(seen)  # the first ones left at the sink
+    flow.stop(w)
+    assert not flow.cars and len(w.road.vehicles) == 1

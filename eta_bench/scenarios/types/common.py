@@ -53,28 +53,48 @@ def turn_command(turn: str) -> Command:
     return {"left": Command.LEFT, "right": Command.RIGHT, "straight": Command.STRAIGHT}[turn]
 
 
-def point_flow(w: World, lane, s_source: float, speed: float, spacing: tuple[float, float],
-               rng, make=None) -> dict:
-    """Bench2Drive's ActorFlow from a point: a car is placed on `lane` at s_source [m] whenever
-    the last one is more than U(spacing) [m] away from it; the cars follow the lane to its end,
-    where they leave. `make(world)` builds a car instead of a plain TrafficCar. Returns the
-    flow's state: set its "on" to False to stop it."""
-    src = w.layout.lane(lane).position(s_source, 0.0)
-    state = {"on": True, "last": None, "gap": float(rng.uniform(*spacing))}
 
-    def due(world: World) -> bool:
-        if not state["on"]:
+class PointFlow:
+    """Bench2Drive's ActorFlow between two points of a lane: a car is placed at s_source [m]
+    whenever the last one is more than U(spacing) [m] away from it, and removed once it is
+    within 2 m of s_sink or past it; `stop` ends the flow and removes its cars. `make(world)`
+    builds a car instead of a plain TrafficCar on the lane."""
+
+    def __init__(self, w: World, lane, s_source: float, s_sink: float, speed: float,
+                 spacing: tuple[float, float], rng, make=None):
+        self.lane, self.s_source, self.s_sink = lane, float(s_source), float(s_sink)
+        self.speed, self.spacing, self.rng, self.make = float(speed), spacing, rng, make
+        self.src = w.layout.lane(lane).position(s_source, 0.0)
+        self.on = True
+        self.cars: list = []
+        self.gap = float(rng.uniform(*spacing))
+        w.add_trigger(self._due, self._spawn)
+
+    def _due(self, world: World) -> bool:
+        # Checked every tick while the flow runs: the sink's removals happen here too.
+        if not self.on:
             return False
-        if float(np.linalg.norm(world.ego.position - src)) < 8.0:
+        ln = world.layout.lane(self.lane)
+        gone = [c for c in self.cars if ln.local_coordinates(c.position)[0] > self.s_sink - 2.0]
+        self.stop_cars(world, gone)
+        if float(np.linalg.norm(world.ego.position - self.src)) < 8.0:
             return False  # never onto the ego
-        last = state["last"]
-        return last is None or last not in world.road.vehicles or float(
-            np.linalg.norm(last.position - src)) > state["gap"]
+        last = self.cars[-1] if self.cars else None
+        return last is None or float(np.linalg.norm(last.position - self.src)) > self.gap
 
-    def spawn(world: World) -> None:
-        state["last"] = make(world) if make else world.add_car(lane, s_source, speed, route=[lane])
-        state["gap"] = float(rng.uniform(*spacing))
-        world.add_trigger(due, spawn)  # one-shot triggers, chained: the next car
+    def _spawn(self, world: World) -> None:
+        car = self.make(world) if self.make else world.add_car(
+            self.lane, self.s_source, self.speed, route=[self.lane])
+        self.cars.append(car)
+        self.gap = float(self.rng.uniform(*self.spacing))
+        world.add_trigger(self._due, self._spawn)  # one-shot triggers, chained: the next car
 
-    w.add_trigger(due, spawn)
-    return state
+    def stop_cars(self, world: World, cars) -> None:
+        for c in list(cars):
+            if c in world.road.vehicles:
+                world.road.vehicles.remove(c)
+            self.cars.remove(c)
+
+    def stop(self, world: World) -> None:
+        self.on = False
+        self.stop_cars(world, self.cars)

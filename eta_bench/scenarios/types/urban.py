@@ -10,8 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from eta_bench.scenarios.registry import Range, ScenarioError, scenario
-from eta_bench.scenarios.types.common import (SPEED_URBAN, W, drive_lane, point_flow,
-                                              straight_world)
+from eta_bench.scenarios.types.common import SPEED_URBAN, W, PointFlow, drive_lane, straight_world
 from eta_bench.sim import actors as ac
 from eta_bench.sim import scene as sc
 from eta_bench.sim.world import Command, Leg, World
@@ -92,15 +91,41 @@ def _warning(w: World, lane, s: float) -> None:
     w.add_prop_on_lane("cone", lane, s, W / 2 + 0.3 * W, length=0.8, width=1.2)
 
 
-def _opposite_flow(w: World, p: dict, s_ref: float) -> dict:
+class OncomingCar(ac.TrafficCar):
+    """A flow car that does not take a prop beside its lane for a leader: highway-env's IDM
+    counts anything within a metre of the lane's edge (cones 0.425 W left in the ego's lane)."""
+
+    def _ignores(self, prop) -> bool:
+        lat = self.lane.local_coordinates(prop.position)[1]
+        return abs(lat) > self.lane.width_at(0) / 2
+
+    def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
+        if ego_vehicle is self and isinstance(front_vehicle, ac.StaticProp) and self._ignores(
+                front_vehicle):
+            front_vehicle = None
+        return super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
+
+
+def _oncoming_car(world: World, lane, s: float, speed: float, cls=OncomingCar, lateral=0.0):
+    ln = world.layout.lane(lane)
+    car = cls(world.road, ln.position(s, lateral), ln.heading_at(s), speed,
+              target_lane_index=lane, target_speed=speed, route=[lane], enable_lane_change=False)
+    car.signals = world.stop_gap
+    world._id(car)
+    world.road.vehicles.append(car)
+    return car
+
+
+def _opposite_flow(w: World, p: dict, s_ref: float) -> PointFlow:
     """Bench2Drive's OppositeActorFlow beside route station s_ref: cars on the oncoming lane
-    from 1.5 v + 30 m beyond it (v the speed limit in km/h, read as metres), spaced by the
-    `frequency` interval, at the speed limit."""
+    from 1.5 v + 30 m beyond it to as far before it (v the speed limit in km/h, read as
+    metres), spaced by the `frequency` interval, at the speed limit."""
     v = float(p["speed_limit"])
-    s_src = X0 + s_ref + 1.5 * v * 3.6 + 30.0
-    back = w.layout.lane(BACK0)
-    return point_flow(w, BACK0, back.length - s_src, v,
-                      (float(p["frequency_min"]), float(p["frequency_max"])), w.rng)
+    reach = 1.5 * v * 3.6 + 30.0
+    b_ref = w.layout.lane(BACK0).length - (X0 + s_ref)
+    return PointFlow(w, BACK0, b_ref - reach, b_ref + reach, v,
+                     (float(p["frequency_min"]), float(p["frequency_max"])), w.rng,
+                     make=lambda world: _oncoming_car(world, BACK0, b_ref - reach, v))
 
 
 def _opposite_reach(p: dict, s_ref: float) -> float:
@@ -119,7 +144,7 @@ def _two_ways(w: World, p: dict, near, s_ref: float, s_end: float) -> None:
 
     def end(world: World) -> None:
         if "flow" in state:
-            state["flow"]["on"] = False
+            state["flow"].stop(world)
         world.background.set_opposite(True)
         world.two_ways = False
 
@@ -137,7 +162,7 @@ def _speed_cap(w: World, near, speed: float, s_end: float) -> None:
 
 def _accident_scene(w: World, lane, s: float) -> list:
     """Police car at s, crashed cars at +10 and +16 m, all 0.3 W right of the lane centre."""
-    police = w.add_prop_on_lane("emergency", lane, X0 + s, 0.3 * W, length=4.9, width=2.0)
+    police = w.add_prop_on_lane("accident", lane, X0 + s, 0.3 * W, length=4.9, width=2.0)
     car1 = w.add_prop_on_lane("accident", lane, X0 + s + 10.0, 0.3 * W)
     car2 = w.add_prop_on_lane("accident", lane, X0 + s + 16.0, 0.3 * W)
     return [police, car1, car2]
@@ -188,8 +213,8 @@ def accident_two_ways(p, rng):
     within 50 m of it, a flow of oncoming cars spaced by `frequency` runs beside it, and the
     ego passes through the oncoming lane in one of its gaps.
 
-    Approximates: a straight road; the opposite flow's cars leave at the road's start instead of
-    at a sink 1.5 v + 30 m behind the scene."""
+    Approximates: a straight road; the props stand from the start instead of appearing at the
+    trigger."""
     return _accident(p, rng, True)
 
 
@@ -248,7 +273,7 @@ def construction_two_ways(p, rng):
     """Bench2Drive: ConstructionObstacle's zone on a two-way road; 5 s after the ego comes
     within 30 m of it an opposite flow runs beside it; pass through the oncoming lane.
 
-    Approximates: a straight road; the opposite flow's cars leave at the road's start."""
+    Approximates: a straight road; the props stand from the start."""
     return _construction(p, rng, True)
 
 
@@ -295,7 +320,7 @@ def parked_two_ways(p, rng):
     """Bench2Drive: ParkedObstacle's car on a two-way road; 5 s after the ego comes within 50 m
     an opposite flow runs beside it; pass through the oncoming lane in a gap.
 
-    Approximates: a straight road; the opposite flow's cars leave at the road's start."""
+    Approximates: a straight road (two of Bench2Drive's routes turn at 12-80 m)."""
     return _parked(p, rng, True)
 
 
@@ -420,7 +445,7 @@ def opens_door(p, rng):
 
     def end(world: World) -> None:
         if "flow" in state:
-            state["flow"]["on"] = False
+            state["flow"].stop(world)
         world.two_ways = False
         world.background.set_opposite(True)
         world.background.start_back()
@@ -717,16 +742,14 @@ def yield_ev(p, rng):
 
 # --- give way ------------------------------------------------------------------------------------
 
-class InvadingCar(ac.TrafficCar):
+class InvadingCar(OncomingCar):
     """An oncoming car that keeps `offset` m off its lane centre (+: its right), and drives
-    past the cones at its lane's side (highway-env's IDM would take them for leaders)."""
+    past the cones at its lane's side."""
 
     offset = 0.0  # [m]
 
-    def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
-        if isinstance(front_vehicle, ac.StaticProp):
-            front_vehicle = None
-        return super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
+    def _ignores(self, prop) -> bool:
+        return True
 
     def steering_control(self, target_lane_index) -> float:
         lane = self.road.network.get_lane(target_lane_index)
@@ -748,13 +771,14 @@ def invading_turn(p, rng):
     every 40 m at the speed limit) offset + W/2 - 0.7 m toward the ego, from distance + 30 m past
     the trigger; keep right so that they pass.
 
-    Approximates: a straight road instead of the bend the type is named after; the flow's cars
-    leave at the road's start instead of at a sink beside the trigger."""
+    Approximates: a straight road instead of the bend the type is named after; the cars follow
+    the lane at their offset with highway-env's IDM (they do not take the cones for leaders)."""
     trig, d = float(p["trigger"]), float(p["distance"])
     s_src = trig + d + 30.0
     w = _street(p, rng, 1, 1, reach=s_src)
     back = w.layout.lane(BACK0)
     b_src = back.length - (X0 + s_src)  # the source in the oncoming lane's coordinates
+    b_sink = back.length - (X0 + trig)  # the sink: beside the trigger
     offset = float(p["offset"]) + W / 2 - 0.7
     cones = []
     k = 0
@@ -764,24 +788,18 @@ def invading_turn(p, rng):
     state: dict = {}
 
     def make(world: World):
-        car = InvadingCar(world.road, back.position(b_src, -offset), back.heading_at(b_src),
-                          float(p["speed_limit"]), target_lane_index=BACK0,
-                          target_speed=float(p["speed_limit"]), route=[BACK0],
-                          enable_lane_change=False)
+        car = _oncoming_car(world, BACK0, b_src, float(p["speed_limit"]), InvadingCar, -offset)
         car.offset = -offset  # toward the ego: the oncoming lane's left
-        car.signals = world.stop_gap
-        world._id(car)
-        world.road.vehicles.append(car)
         return car
 
     def start(world: World) -> None:
         world.background.remove_lane(FWD0)
         world.background.set_opposite(False)
-        state["flow"] = point_flow(world, BACK0, b_src, float(p["speed_limit"]), (40.0, 40.0),
-                                   world.rng, make=make)
+        state["flow"] = PointFlow(world, BACK0, b_src, b_sink, float(p["speed_limit"]),
+                                  (40.0, 40.0), world.rng, make=make)
 
     def end(world: World) -> None:
-        state["flow"]["on"] = False
+        state["flow"].stop(world)
         world.background.readd_lane(FWD0)
         world.background.set_opposite(True)
         _remove(world, *cones)
