@@ -6,9 +6,10 @@ import sys
 
 SCRIPT = """
 import numpy as np
-from eta_bench.scenarios.suites import load_suite
+from eta_bench.scenarios import registry
 from eta_bench.scenarios.gym import make_env
-route = [r for r in load_suite("mini").routes if r.type == "{t}"][0]
+from eta_bench.sim.world import RouteSpec
+route = RouteSpec("d", "{t}", {{}}, seed=11, town=registry.get("{t}").towns[0])
 env = make_env(route)
 env.reset(seed=route.seed)
 rng = np.random.default_rng(7)
@@ -28,16 +29,19 @@ def _run(t: str) -> str:
 
 
 def test_identical_episode_logs_across_processes():
-    for t in ("SignalizedJunctionLeftTurn", "MergerIntoSlowTraffic"):
+    # ControlLoss: its control noise comes from the world's seeded generator.
+    for t in ("SignalizedJunctionLeftTurn", "MergerIntoSlowTraffic", "ControlLoss"):
         a, b = _run(t), _run(t)
         assert a == b and len(a) == 129
 
 
 def test_another_seed_gives_another_log():
+    from eta_bench.scenarios import registry
     from eta_bench.scenarios.gym import make_env
-    from eta_bench.scenarios.suites import load_suite
+    from eta_bench.sim.world import RouteSpec
 
-    route = [r for r in load_suite("mini").routes if r.type == "SignalizedJunctionLeftTurn"][0]
+    t = "SignalizedJunctionLeftTurn"
+    route = RouteSpec("d", t, {}, seed=11, town=registry.get(t).towns[0])
     prints = []
     for seed in (route.seed, route.seed + 1):
         env = make_env(route)
