@@ -183,3 +183,25 @@ def test_point_flow_spaces_its_cars_by_the_interval_and_removes_them_at_the_sink
     assert len(flow.cars) < len(seen)  # the first ones left at the sink
     flow.stop(w)
     assert not flow.cars and len(w.road.vehicles) == 1
+
+
+def test_door_opens_3_s_before_abreast_into_the_lane_and_the_flow_follows_5_s_later():
+    env = _env("VehicleOpensDoorTwoWays", {"distance": 50.0, "trigger": 12.0})
+    w = env.world
+    x_car = urban.X0 + 12.0 + 50.0
+    opened = flow = None
+    for _ in range(int(20.0 / DT)):
+        env.tick([np.clip(6.0 - w.ego.speed, -1, 1), 0.0])
+        doors = [a for a in w.actors() if ac.actor_kind(a) == "door"]
+        if doors and opened is None:
+            opened = (w.time, x_car - w.ego.position[0], doors[0])
+        if w.two_ways and flow is None:
+            flow = w.time
+    t_open, gap, door = opened
+    assert 3.0 * 6.0 - 1.0 <= gap <= 3.0 * 6.0 + 0.5  # 3 s at 6 m/s from abreast
+    tip = ac.box_polygon(door.position, door.heading, door.LENGTH, door.WIDTH)[:, 1].min()
+    assert tip < W_HALF  # into the ego's lane (its right edge is at y = W / 2)
+    assert flow == pytest.approx(t_open + 5.0, abs=2 * DT)
+
+
+W_HALF = urban.W / 2

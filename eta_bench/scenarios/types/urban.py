@@ -23,6 +23,7 @@ TAIL = 40.0  # [m] road beyond the route's end, or beyond the farthest scenario 
 WAIT = 5.0  # [s] Bench2Drive's Idle before a speed cap or the opposite flow starts
 END_DRIVE = 50.0  # [m] the obstacle scenarios end this far beyond their last obstacle
 CAR_L, CAR_W = 4.6, 1.9  # [m] a parked or crashed car's box
+DOOR_L = 1.2  # [m] a front door
 EV_EXTRA = 25.0  # [m/s] YieldToEmergencyVehicle: the EV's speed above the ego's (90 km/h)
 
 
@@ -415,7 +416,7 @@ def opens_door(p, rng):
 
     Approximates: a straight road; Bench2Drive's code gives its opposite flow the ego's own lane
     as reference (a flow in the ego's direction), here the flow is the oncoming one the scenario
-    is about; the door is a 1 m box swung out 70 degrees at once."""
+    is about; the door is a 1.2 m box swung out 70 degrees at once."""
     trig, d = float(p["trigger"]), float(p["distance"])
     s_car = trig + d
     _fits(p, s_car, "the parked car")
@@ -432,8 +433,8 @@ def opens_door(p, rng):
         h = park.heading_at(X0 + s_car)
         hinge = park.position(X0 + s_car + 1.2, shift - CAR_W / 2)
         yaw = h - np.radians(110.0)
-        centre = hinge + 0.5 * np.array([np.cos(yaw), np.sin(yaw)])
-        state["door"] = world.add_prop("door", centre, yaw, length=1.0, width=0.2)
+        centre = hinge + 0.5 * DOOR_L * np.array([np.cos(yaw), np.sin(yaw)])
+        state["door"] = world.add_prop("door", centre, yaw, length=DOOR_L, width=0.2)
         world.background.stop_back()
 
         def flow(w2: World) -> None:
@@ -525,12 +526,17 @@ def hard_break(p, rng):
     trig = float(p["trigger"])
     w = _street(p, rng, 1, 1)
 
+    def start(world: World) -> None:
+        world.background.start_front()
+        world.scenario_zone = (trig, world.ego_progress + 15.0)  # ends 15 m further
+
     def stop(world: World) -> None:
         world.background.stop_front()
-        world.after(10.0, lambda w2: w2.background.start_front())
+        world.after(10.0, start)
 
     w.when_progress(trig, stop)
-    w.scenario_zone = (trig, trig + 15.0)
+    # Until the restart, the window reaches as far as 10 s at the speed limit and 15 m.
+    w.scenario_zone = (trig, trig + 10.0 * float(p["speed_limit"]) + 15.0)
     return w
 
 
