@@ -205,3 +205,15 @@ def test_door_opens_3_s_before_abreast_into_the_lane_and_the_flow_follows_5_s_la
 
 
 W_HALF = urban.W / 2
+
+
+def test_opposite_flow_cars_never_turn_into_the_ego_lane():
+    # ConstructionObstacleTwoWays at its longest reach: the flow's sink (1.5 v + 30 m before the
+    # zone) lies behind the road's start; its cars must leave there, not turn round behind the ego.
+    env = _env("ConstructionObstacleTwoWays",
+               {"distance": 40.0, "trigger": 10.0, "speed_limit": 13.9})
+    w = env.world
+    for _ in range(int(40.0 / DT)):
+        env.tick([np.clip(3.0 - w.ego.speed, -1, 1) if w.ego.position[0] < 80 else -1.0, 0.0])
+        assert not [v for v in w.road.vehicles if v is not w.ego and v.position[1] > -1.75]
+    assert any(isinstance(v, urban.OncomingCar) for v in w.road.vehicles)

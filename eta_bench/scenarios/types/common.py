@@ -62,7 +62,10 @@ class PointFlow:
 
     def __init__(self, w: World, lane, s_source: float, s_sink: float, speed: float,
                  spacing: tuple[float, float], rng, make=None):
-        self.lane, self.s_source, self.s_sink = lane, float(s_source), float(s_sink)
+        # A sink beyond the lane's end is moved onto it: there highway-env would turn the car
+        # onto whatever lane follows.
+        length = w.layout.lane(lane).length
+        self.lane, self.s_source, self.s_sink = lane, float(s_source), min(float(s_sink), length - 3.0)
         self.speed, self.spacing, self.rng, self.make = float(speed), spacing, rng, make
         self.src = w.layout.lane(lane).position(s_source, 0.0)
         self.on = True
