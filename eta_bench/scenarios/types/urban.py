@@ -770,7 +770,7 @@ class InvadingCar(OncomingCar):
 
 @scenario("InvadingTurn", distance=_dist(50, 60, "trigger to the cone line's end"),
           offset=Range(0.18, 0.34, default=0.25, unit="m",
-                       doc="how far the oncoming cars invade beyond the XML's baseline"),
+                       doc="the cars run offset + W/2 - 0.7 m off their lane centre toward the ego"),
           length=_length(100, 114), trigger=_trigger(10, 14), speed_limit=SPEED_URBAN)
 def invading_turn(p, rng):
     """Bench2Drive: cones along the outer side of the oncoming lane push an oncoming flow (a car
