@@ -217,3 +217,30 @@ def test_opposite_flow_cars_never_turn_into_the_ego_lane():
         env.tick([np.clip(3.0 - w.ego.speed, -1, 1) if w.ego.position[0] < 80 else -1.0, 0.0])
         assert not [v for v in w.road.vehicles if v is not w.ego and v.position[1] > -1.75]
     assert any(isinstance(v, urban.OncomingCar) for v in w.road.vehicles)
+
+
+# Time-to-arrival triggers [spec]: (type, params, point's route station past the trigger, TTA).
+TTA_CASES = [
+    ("DynamicObjectCrossing", {"distance": 45.0, "crossing_angle": 11.0}, 45.0, 2.1 + 0.2),
+    ("ParkingCrossingPedestrian", {"distance": 40.0}, 40.0 + urban.CAR_L / 2 + 0.5, 2.15),
+    ("ParkingCutIn", {}, 35.0, 2.35),
+    ("StaticCutIn", {"distance": 42.0}, 42.0 + 22.0, 2.7),
+]
+
+
+@pytest.mark.parametrize("name,params,station,tta", TTA_CASES, ids=[c[0] for c in TTA_CASES])
+def test_actors_start_at_their_time_to_arrival(name, params, station, tta):
+    v = 8.0  # [m/s] above every distance fallback (6-15 m) / TTA
+    env = _env(name, params)
+    w = env.world
+    w.ego.speed = v
+    point = urban.X0 + w.scenario_zone[0] + station
+
+    def started():
+        return [a for a in w.walkers if a.active and a.kind in ("pedestrian", "vehicle")]
+
+    while not started():
+        gap = point - w.ego.position[0]
+        env.tick([np.clip(v - w.ego.speed, -1, 1), 0.0])
+        assert gap > 0
+    assert gap == pytest.approx(tta * v, abs=v * DT + 0.3)

@@ -656,15 +656,12 @@ def parking_cut_in(p, rng):
     s_cut = X0 + trig + 35.0
     parked_car = w.add_prop_on_lane("parked", side, s_cut, shift)
     w.when_progress(trig, lambda ww: ww.background.leave_space_in_front(45.0))
-    state: dict = {}
 
     def cut(world: World) -> None:
         world.background.set_extra_front_space(20.0)
         _remove(world, parked_car)
         path = _lane_change_path(sl, shift, el, s_cut, 12.0, 18.0)
         car = world.add_walker(path, 20.0 / 3.6, "vehicle", accel=3.0)
-        car.heading = float(sl.heading_at(s_cut))
-        state["car"] = car
         world.add_trigger(lambda w2: car.done, lambda w2: _remove(w2, car, blocker))
 
     w.when_arrival(el.position(s_cut, 0.0), 2.35, 10.0, cut)
