@@ -76,3 +76,53 @@ def flow_ranges(speed: tuple, dmin: tuple, dmax: tuple) -> dict:
                                             "once the last one is U(min, max) m away"),
         source_dist_max=Range(float(dmax[0]), float(dmax[1]), default=float(np.mean(dmax)),
                               unit="m", doc="upper end of source_dist_interval"))
+
+
+
+class PointFlow:
+    """Bench2Drive's ActorFlow between two points of a lane: a car is placed at s_source [m]
+    whenever the last one is more than U(spacing) [m] away from it, and removed once it is
+    within 2 m of s_sink or past it; `stop` ends the flow and removes its cars. `make(world)`
+    builds a car instead of a plain TrafficCar on the lane."""
+
+    def __init__(self, w: World, lane, s_source: float, s_sink: float, speed: float,
+                 spacing: tuple[float, float], rng, make=None):
+        # A sink beyond the lane's end is moved onto it: there highway-env would turn the car
+        # onto whatever lane follows.
+        length = w.layout.lane(lane).length
+        self.lane, self.s_source, self.s_sink = lane, float(s_source), min(float(s_sink), length - 3.0)
+        self.speed, self.spacing, self.rng, self.make = float(speed), spacing, rng, make
+        self.src = w.layout.lane(lane).position(s_source, 0.0)
+        self.on = True
+        self.cars: list = []
+        self.gap = float(rng.uniform(*spacing))
+        w.add_trigger(self._due, self._spawn)
+
+    def _due(self, world: World) -> bool:
+        # Checked every tick while the flow runs: the sink's removals happen here too.
+        if not self.on:
+            return False
+        ln = world.layout.lane(self.lane)
+        gone = [c for c in self.cars if ln.local_coordinates(c.position)[0] > self.s_sink - 2.0]
+        self.stop_cars(world, gone)
+        if float(np.linalg.norm(world.ego.position - self.src)) < 8.0:
+            return False  # never onto the ego
+        last = self.cars[-1] if self.cars else None
+        return last is None or float(np.linalg.norm(last.position - self.src)) > self.gap
+
+    def _spawn(self, world: World) -> None:
+        car = self.make(world) if self.make else world.add_car(
+            self.lane, self.s_source, self.speed, route=[self.lane])
+        self.cars.append(car)
+        self.gap = float(self.rng.uniform(*self.spacing))
+        world.add_trigger(self._due, self._spawn)  # one-shot triggers, chained: the next car
+
+    def stop_cars(self, world: World, cars) -> None:
+        for c in list(cars):
+            if c in world.road.vehicles:
+                world.road.vehicles.remove(c)
+            self.cars.remove(c)
+
+    def stop(self, world: World) -> None:
+        self.on = False
+        self.stop_cars(world, self.cars)
