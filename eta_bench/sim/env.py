@@ -117,6 +117,7 @@ class EtaEnv(AbstractEnv):
 
     def _create_vehicles(self) -> None:
         w = self.world
+        w.background.populate()  # after the builder: its route, ego and actors are in place
         self.controlled_vehicles = [w.ego]
         limit = self.config["time_limit"]
         if limit is None:

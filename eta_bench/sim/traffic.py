@@ -2,10 +2,133 @@
 scenarios steer it with (spec R1)."""
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
+
+import numpy as np
+
+from eta_bench.sim import actors as ac
 
 if TYPE_CHECKING:  # pragma: no cover
     from eta_bench.sim.world import LaneIndex, World
+
+# Road mode (spec R1).
+ROAD_FRONT = 2  # cars ahead of the ego per lane at start
+ROAD_BACK = 2  # cars behind
+ROAD_SPACING = 15.0  # [m] between initial cars, and between spawns of a source
+ROAD_MAX_PER_LANE = 4  # the source behind refills a lane up to this many cars
+SOURCE_MIN_EGO = 15.0  # [m] no spawn closer than this to the ego
+RMIN_BASE, RMAX_BASE = 30.0, 45.0  # [m] speed-control radii at a standing ego
+RADIUS_RATIO = 1.7  # [s] the radii grow by this times the ego's speed
+SPEED_CAP = 25.0  # [m/s] 90 km/h
+BEHIND_DELETE = 80.0  # [m] cars further behind the ego than this leave the world
+# Oncoming traffic.
+OPP_AHEAD = 80.0  # [m] source along the route ahead of the ego
+OPP_SPACING = 40.0  # [m] default spawn spacing
+# Junction mode.
+JUNCTION_BASE, JUNCTION_RATIO = 30.0, 1.5  # [m], [s] junction mode starts this far before it
+JUNCTION_SOURCE_DIST = 40.0  # [m] sources up each non-route entry
+JUNCTION_SOURCE_MIN = 15.0  # [m] entries shorter than this get no source
+JUNCTION_ACTIVE_P = 0.8  # each junction source is active with this probability
+JUNCTION_SPAWN_DIST = 15.0  # [m]
+JUNCTION_MAX_ALIVE = 6  # cars per junction source
+JUNCTION_EXIT_CARS = (30.0, 45.0)  # [m] along each route exit
+# Parked cars in the parking strips (R1's parked meshes, scale 0.9).
+PARK_SLOT = 6.5  # [m] slot pitch
+PARK_SCALE = 0.9
+PARK_CLEAR = 10.0  # [m] from the scenario's own actors and the ego
+SPAWN_CLEAR = 8.0  # [m] a spawn needs this much room around its point
+CONNECT_TOL = 1.0  # [m] lane end to lane start for two lanes to be one chain
+
+
+class BackgroundCar(ac.TrafficCar):
+    """A background car: fixed lane (no lane changes), target speed set by the traffic manager
+    each tick; `hold` brings it to a stop, `hold_at_end` stops it before the end of its lane."""
+
+    def __init__(self, *args, role: str = "road", **kw):
+        super().__init__(*args, **kw)
+        self.role = role  # "road", "opposite", "junction", "exit"
+        self.hold = False
+        self.hold_at_end = False
+        self.source = None
+
+    def act(self, action=None):
+        super().act(action)
+        if self.crashed:
+            return
+        if self.hold:
+            self.action["acceleration"] = float(min(self.action["acceleration"],
+                                                    -min(4.0, self.speed / 0.05)))
+        elif self.hold_at_end and self.lane is not None:
+            s = self.lane.local_coordinates(self.position)[0]
+            gap = self.lane.length - 1.0 - (s + self.LENGTH / 2)
+            if gap > -0.5:
+                v = max(self.speed, 0.0)
+                d_star = 2.0 + v + v * v / (2 * np.sqrt(self.COMFORT_ACC_MAX * -self.COMFORT_ACC_MIN))
+                acc = self.COMFORT_ACC_MAX * (1 - (d_star / max(gap, 0.1)) ** 2)
+                self.action["acceleration"] = float(np.clip(
+                    min(self.action["acceleration"], acc), -self.ACC_MAX, self.ACC_MAX))
+
+
+class _Chain:
+    """Lanes that continue one another end to start: one background lane of the route."""
+
+    def __init__(self, layout, lanes: list):
+        self.lanes = list(lanes)
+        self.layout = layout
+        self.offset: dict = {}
+        s = 0.0
+        for li in self.lanes:
+            self.offset[li] = s
+            s += layout.lane(li).length
+        self.length = s
+        self.roads = {li[:2]: li for li in self.lanes}
+
+    def s_of(self, v) -> float | None:
+        """Chain coordinate [m] of a vehicle on one of its lanes, else None."""
+        off = self.offset.get(v.lane_index)
+        if off is None:
+            return None
+        return off + float(self.layout.lane(v.lane_index).local_coordinates(v.position)[0])
+
+    def project(self, pos, road=None) -> float:
+        """Chain coordinate of a point: on the chain lane of `road` if the chain has one, else
+        on the chain lane it lies closest to."""
+        if road is not None and road in self.roads:
+            li = self.roads[road]
+            return self.offset[li] + float(self.layout.lane(li).local_coordinates(pos)[0])
+        best, best_d = 0.0, np.inf
+        for li in self.lanes:
+            ln = self.layout.lane(li)
+            s, r = ln.local_coordinates(pos)
+            d = abs(r) + max(0.0, -s) + max(0.0, s - ln.length)
+            if d < best_d:
+                best, best_d = self.offset[li] + float(s), d
+        return best
+
+    def locate(self, s: float):
+        """(lane, local s) of chain coordinate s, or None beyond its ends."""
+        if s < 0.0 or s > self.length:
+            return None
+        for li in self.lanes:
+            ln = self.layout.lane(li)
+            if s <= self.offset[li] + ln.length:
+                return li, s - self.offset[li]
+        return None
+
+
+@dataclass
+class _Source:
+    """A spawn point of background cars."""
+
+    kind: str  # "road", "opposite", "junction"
+    lane: tuple
+    s: float = 0.0  # [m] along `lane` (opposite, junction) or along the chain (road)
+    chain: _Chain | None = None
+    active: bool = True
+    last: object = None  # the last car it spawned
+    route: list = field(default_factory=list)
+    spawned: list = field(default_factory=list)
 
 
 class BackgroundTraffic:
@@ -20,46 +143,121 @@ class BackgroundTraffic:
     def __init__(self, world: "World"):
         self.world = world
         self.enabled = True  # False: no background car is ever spawned (hand-built test scenes)
+        self.parked = True  # parked cars in the parking strips
         self.max_speed: float | None = None  # [m/s] SetMaxSpeed; None: no cap
         self.opposite_enabled = True
-        self.opposite_spacing = 40.0  # [m] between oncoming spawns
+        self.opposite_spacing = OPP_SPACING  # [m] between oncoming spawns
         self.extra_front_space = 0.0  # [m] added to Rmin/Rmax ahead of the ego
-        self.removed_lanes: set = set()  # lane groups with no background cars
+        self.removed_lanes: set = set()  # lanes with no background cars
+        self.removed_exits: set = set()
+        self.removed_entries: set = set()
         self.sources_enabled = True  # route/junction sources
+        self.front_stopped = False
+        self.back_stopped = False
+        self.entries_stopped = False
+        self.cars: list[BackgroundCar] = []
+        self.chains: list[_Chain] = []
+        self._active: list[_Chain] = []
+        self._road_sources: dict = {}  # id(chain) -> _Source
+        self._opp: dict = {}  # ego road -> list of oncoming lanes
+        self._opp_sources: dict = {}  # oncoming lane -> _Source
+        self._junction_sources: list[_Source] = []
+        self._junction = None
+        self._junction_state = "before"  # "before", "on", "after"
+        self._ego_road = None
+        self._populated = False
+        self._connectors: set = set()
+        for jn in world.layout.junctions:
+            self._connectors.update(jn.connectors.values())
 
     # --- lifecycle (called by World / EtaEnv) -------------------------------------------
 
     def populate(self) -> None:
         """Place the initial cars, once the builder has set the route and spawned the ego."""
+        w = self.world
+        if self._populated or w.route is None or w.ego is None:
+            return
+        self._populated = True
+        if not self.enabled:
+            return
+        if self.parked:
+            self._park()
+        self._update_chains()
+        ego_s = {id(c): self._ego_s(c) for c in self._active}
+        for ch in self._active:
+            if self._removed(ch):
+                continue
+            e = ego_s[id(ch)]
+            for k in list(range(1, ROAD_FRONT + 1)) + [-k for k in range(1, ROAD_BACK + 1)]:
+                self._spawn_on_chain(ch, e + k * ROAD_SPACING, check_ego=False)
 
     def step(self) -> None:
         """Once per tick before the physics: spawn, remove, set target speeds."""
+        w = self.world
+        if not self.enabled or w.ego is None or w.route is None:
+            return
+        if not self._populated:
+            self.populate()
+        alive = set(map(id, w.road.vehicles))
+        self.cars = [c for c in self.cars if id(c) in alive]
+        self._update_chains()
+        self._junction_mode()
+        self._road_step()
+        self._opposite_step()
+        self._junction_step()
 
     # --- BackgroundManager messages --------------------------------------------------------
 
     def leave_space_in_front(self, space: float) -> None:
         """Move the ego-lane cars ahead so that the first is at least `space` ahead."""
+        ch = self._ego_chain()
+        if ch is None:
+            return
+        e = self._ego_s(ch)
+        ahead = sorted(((s, c) for c, s in self._chain_cars(ch) if s > e), key=lambda t: t[0])
+        prev = e + float(space) - ROAD_SPACING
+        for s, c in ahead:
+            new = max(s, prev + ROAD_SPACING)
+            if new != s and not self._teleport(c, ch, new):
+                self._remove(c)
+                continue
+            prev = new
 
     def set_extra_front_space(self, space: float) -> None:
         self.extra_front_space = float(space)
 
     def stop_front(self) -> None:
         """Cars ahead of the ego on its road stop (target speed 0, brake lights)."""
+        self.front_stopped = True
+        self._road_step()
 
     def start_front(self) -> None:
         """Cars stopped by stop_front drive again."""
+        self.front_stopped = False
+        self._road_step()
 
     def stop_back(self) -> None:
         """Cars behind the ego stop."""
+        self.back_stopped = True
+        self._road_step()
 
     def start_back(self) -> None:
         """Cars stopped by stop_back drive again."""
+        self.back_stopped = False
+        self._road_step()
 
     def remove_lane(self, lane: "LaneIndex") -> None:
         """Remove the cars of that lane (and its continuation on the route); spawn none there."""
+        lane = tuple(lane)
+        self.removed_lanes.add(lane)
+        chains = [ch for ch in self.chains if lane in ch.offset]
+        for c in list(self.cars):
+            if c.lane_index == lane or any(c.lane_index in ch.offset for ch in chains):
+                self._remove(c)
 
     def readd_lane(self, lane: "LaneIndex") -> None:
         """Spawn on that lane again."""
+        self.removed_lanes.discard(tuple(lane))
 
     def set_opposite(self, enabled: bool, spacing: float | None = None) -> None:
         """Oncoming traffic on or off (off also removes the oncoming cars), optionally with a
@@ -67,26 +265,512 @@ class BackgroundTraffic:
         self.opposite_enabled = bool(enabled)
         if spacing is not None:
             self.opposite_spacing = float(spacing)
+        if not self.opposite_enabled:
+            for c in [c for c in self.cars if c.role == "opposite"]:
+                self._remove(c)
 
     def set_max_speed(self, speed: float | None) -> None:
         """Cap every background car's target speed [m/s]; None lifts the cap."""
         self.max_speed = None if speed is None else float(speed)
+        for c in self.cars:
+            c.target_speed = self._cap(c.target_speed)
 
     def clear_junction(self) -> None:
         """Remove the cars inside the route's next junction and on the ego's entry to it."""
+        jn, entry, _ = self._route_junction()
+        if jn is None:
+            return
+        ego_fwd = self._ego_forward()
+        for c in list(self.cars):
+            inside = (c.lane_index in jn.connectors.values()
+                      or np.max(np.abs(c.position - jn.center)) < jn.radius)
+            on_entry = (c.lane_index == entry and
+                        float(np.dot(c.position - self.world.ego.position, ego_fwd)) > 0)
+            if inside or on_entry:
+                self._remove(c)
 
     def stop_entries(self) -> None:
         """Cars on the other entries of the route's next junction stop before it."""
+        self.entries_stopped = True
+        self._junction_step()
 
     def remove_entries(self, lanes: list) -> None:
         """No junction source on these entry lanes."""
+        lanes = {tuple(li) for li in lanes}
+        self.removed_entries |= lanes
+        for src in self._junction_sources:
+            if src.lane in lanes:
+                src.active = False
+        for c in list(self.cars):
+            if c.role == "junction" and c.lane_index in lanes:
+                self._remove(c)
 
     def remove_exits(self, lanes: list) -> None:
         """No background cars on these exit lanes."""
+        lanes = {tuple(li) for li in lanes}
+        self.removed_exits |= lanes
+        for c in list(self.cars):
+            if c.lane_index in lanes:
+                self._remove(c)
 
     def push_exits(self, distance: float) -> None:
         """Route-exit cars of the next junction move `distance` further along their lane."""
+        for c in list(self.cars):
+            if c.role != "exit" or c.lane is None:
+                continue
+            s = c.lane.local_coordinates(c.position)[0] + float(distance)
+            if s > c.lane.length - c.LENGTH:
+                self._remove(c)
+                continue
+            self._place(c, c.lane_index, s)
 
     def set_sources(self, enabled: bool) -> None:
         """Route and junction sources on or off."""
         self.sources_enabled = bool(enabled)
+
+    # --- queries --------------------------------------------------------------------------
+
+    def counts(self, lane: "LaneIndex") -> tuple[int, int]:
+        """(ahead, behind) of the ego: road-mode cars on the background lane holding `lane`."""
+        for ch in self.chains:
+            if tuple(lane) in ch.offset:
+                e = self._ego_s(ch)
+                ss = [s for _, s in self._chain_cars(ch)]
+                return sum(s > e for s in ss), sum(s <= e for s in ss)
+        return 0, 0
+
+    def target_speed(self, d: float, ahead: bool, limit: float, ego_speed: float) -> float:
+        """Bench2Drive's speed rule [m/s] for a car `d` m ahead of (or behind) the ego."""
+        extra = self.extra_front_space if ahead else 0.0
+        rmin = RMIN_BASE + RADIUS_RATIO * ego_speed + extra
+        rmax = RMAX_BASE + RADIUS_RATIO * ego_speed + extra
+        if ahead:
+            p = float(np.clip((rmax - d) / (rmax - rmin), 0.0, 1.0))
+        else:
+            p = float(min(1.0 + d / (rmax - rmin), 2.0))
+        return self._cap(limit * p)
+
+    # --- road mode ------------------------------------------------------------------------
+
+    def _cap(self, v: float) -> float:
+        v = min(float(v), SPEED_CAP)
+        if self.max_speed is not None:
+            v = min(v, self.max_speed)
+        return max(v, 0.0)
+
+    def _route_roads(self) -> list:
+        roads = []
+        for leg in self.world.route.legs:
+            if not roads or roads[-1] != leg.lane[:2]:
+                roads.append(leg.lane[:2])
+        return roads
+
+    def _build_chain(self, start) -> _Chain:
+        net, lay = self.world.layout.network, self.world.layout
+        roads = self._route_roads()
+        lanes = [start]
+
+        def step(cur, forward: bool):
+            a, b, _ = cur
+            ln = lay.lane(cur)
+            here = ln.position(ln.length, 0) if forward else ln.position(0, 0)
+            k = roads.index((a, b)) if (a, b) in roads else -1
+            cands = []
+            if k >= 0 and 0 <= k + (1 if forward else -1) < len(roads):
+                cands.append(roads[k + (1 if forward else -1)])
+            if forward:
+                cands += [(b, c) for c in net.graph.get(b, {})]
+            else:
+                cands += [(f, a) for f, to in net.graph.items() if a in to]
+            for road in cands:
+                for j, other in enumerate(net.graph[road[0]][road[1]]):
+                    li = (road[0], road[1], j)
+                    if li in lanes or (li in self._connectors and (li[:2] not in roads)):
+                        continue
+                    there = other.position(0, 0) if forward else other.position(other.length, 0)
+                    if np.linalg.norm(there - here) < CONNECT_TOL:
+                        return li
+            return None
+
+        cur = start
+        while (nxt := step(cur, True)) is not None:
+            lanes.append(nxt)
+            cur = nxt
+        cur = start
+        while (prv := step(cur, False)) is not None:
+            lanes.insert(0, prv)
+            cur = prv
+        return _Chain(lay, lanes)
+
+    def _update_chains(self) -> None:
+        ego = self.world.ego
+        li = ego.lane_index
+        if li is None or li in self._connectors:
+            return
+        road = li[:2]
+        if road == self._ego_road:
+            return
+        self._ego_road = road
+        net = self.world.layout.network
+        active = []
+        for j in range(len(net.graph[road[0]][road[1]])):
+            lane = (road[0], road[1], j)
+            ch = next((c for c in self.chains if lane in c.offset), None)
+            if ch is None:
+                ch = self._build_chain(lane)
+                self.chains.append(ch)
+            if ch not in active:
+                active.append(ch)
+        self._active = active
+
+    def _ego_chain(self) -> _Chain | None:
+        li = self.world.ego.lane_index
+        for ch in self._active:
+            if li in ch.offset:
+                return ch
+        return self._active[0] if self._active else None
+
+    def _ego_s(self, ch: _Chain) -> float:
+        ego = self.world.ego
+        s = ch.s_of(ego)
+        if s is not None:
+            return s
+        return ch.project(ego.position, ego.lane_index[:2] if ego.lane_index else None)
+
+    def _ego_forward(self) -> np.ndarray:
+        h = self.world.ego.heading
+        return np.array([np.cos(h), np.sin(h)])
+
+    def _removed(self, ch: _Chain) -> bool:
+        return any(li in self.removed_lanes for li in ch.lanes)
+
+    def _chain_cars(self, ch: _Chain):
+        """(car, chain s) of the road-mode cars on a chain's lanes."""
+        out = []
+        for c in self.cars:
+            if c.role in ("road", "exit"):
+                s = ch.s_of(c)
+                if s is not None:
+                    out.append((c, s))
+        return out
+
+    def _room(self, lane, s: float, clear: float = SPAWN_CLEAR,
+              ego_min: float = SOURCE_MIN_EGO) -> bool:
+        """Is there room for a car at `s` on `lane`: nothing on that lane within `clear` [m],
+        and the ego at least `ego_min` [m] away?"""
+        w = self.world
+        ln = w.layout.lane(lane)
+        pos = ln.position(s, 0.0)
+        half = ln.width_at(s) / 2
+        if np.linalg.norm(w.ego.position - pos) < ego_min:
+            return False
+        pts = [v.position for v in w.road.vehicles if v is not w.ego] + [
+            o.position for o in w.road.objects] + [wk.position for wk in w.walkers]
+        for p in pts:
+            if abs(p[0] - pos[0]) > clear + 4.0 or abs(p[1] - pos[1]) > clear + 4.0:
+                continue
+            sv, rv = ln.local_coordinates(p)
+            if abs(rv) < half + 1.0 and abs(sv - s) < clear:
+                return False
+        return True
+
+    def _new_car(self, lane, s: float, speed: float, route, role: str) -> BackgroundCar | None:
+        w = self.world
+        ln = w.layout.lane(lane)
+        if s < BackgroundCar.LENGTH / 2 or s > ln.length - BackgroundCar.LENGTH / 2:
+            return None
+        c = w.add_car(lane, s, speed, route=route, target_speed=speed, cls=BackgroundCar)
+        c.role = role
+        self.cars.append(c)
+        return c
+
+    def _spawn_on_chain(self, ch: _Chain, s: float, check_ego: bool = True):
+        loc = ch.locate(s)
+        if loc is None:
+            return None
+        lane, ls = loc
+        if lane in self._connectors or lane in self.removed_lanes or lane in self.removed_exits:
+            return None
+        if not self._room(lane, ls, ego_min=SOURCE_MIN_EGO if check_ego else 10.0):
+            return None
+        k = ch.lanes.index(lane)
+        limit = self.world.layout.lane(lane).speed_limit or 13.9
+        return self._new_car(lane, ls, self._cap(limit), ch.lanes[k:], "road")
+
+    def _road_step(self) -> None:
+        w = self.world
+        ego = w.ego
+        v_ego = max(float(ego.speed), 0.0)
+        limit = (ego.lane.speed_limit if ego.lane is not None else None) or 13.9
+        fwd = self._ego_forward()
+        seen = set()
+        for ch in self._active:
+            e = self._ego_s(ch)
+            cars = self._chain_cars(ch)
+            ahead = sorted([(s, c) for c, s in cars if s > e], key=lambda t: t[0])
+            behind = sorted([(s, c) for c, s in cars if s <= e], key=lambda t: -t[0])
+            for s, c in ahead[ROAD_FRONT:]:
+                self._remove(c)  # surplus front car
+            ahead = ahead[:ROAD_FRONT]
+            for s, c in behind:
+                if e - s > BEHIND_DELETE:
+                    self._remove(c)
+            behind = [(s, c) for s, c in behind if e - s <= BEHIND_DELETE]
+            for s, c in ahead:
+                c.target_speed = self.target_speed(s - e, True, limit, v_ego)
+                c.hold = self.front_stopped
+                seen.add(id(c))
+            for s, c in behind:
+                c.target_speed = self.target_speed(e - s, False, limit, v_ego)
+                c.hold = self.back_stopped
+                seen.add(id(c))
+            # The source behind.
+            if not self.sources_enabled or self._removed(ch):
+                continue
+            if len(ahead) + len(behind) >= ROAD_MAX_PER_LANE:
+                continue
+            src = self._road_sources.get(id(ch))
+            rmax = RMAX_BASE + RADIUS_RATIO * v_ego
+            s_src = max(e - rmax, BackgroundCar.LENGTH / 2)
+            if e - s_src < SOURCE_MIN_EGO:
+                continue
+            if src is None:
+                src = self._road_sources[id(ch)] = _Source("road", ch.lanes[0], chain=ch)
+            src.s = s_src
+            last_s = None if src.last is None or src.last not in self.cars else ch.s_of(src.last)
+            if last_s is not None and abs(last_s - s_src) <= ROAD_SPACING:
+                continue
+            c = self._spawn_on_chain(ch, s_src)
+            if c is not None:
+                c.target_speed = self.target_speed(e - s_src, False, limit, v_ego)
+                src.last = c
+        # Road cars of lanes the ego has left: drive on, gone once far behind.
+        for c in list(self.cars):
+            if c.role in ("road", "exit") and id(c) not in seen:
+                c.hold = False
+                if float(np.dot(c.position - ego.position, fwd)) < -BEHIND_DELETE:
+                    self._remove(c)
+
+    # --- oncoming traffic -----------------------------------------------------------------
+
+    def _opposite_lanes(self, road) -> list:
+        if road in self._opp:
+            return self._opp[road]
+        lay = self.world.layout
+        net = lay.network
+        ref = lay.lane((road[0], road[1], 0))
+        p, h = ref.position(ref.length / 2, 0), ref.heading_at(ref.length / 2)
+        n = len(net.graph[road[0]][road[1]])
+        out = []
+        for a, tos in net.graph.items():
+            for b, lanes in tos.items():
+                if (a, b) == road:
+                    continue
+                for j, ln in enumerate(lanes):
+                    li = (a, b, j)
+                    if li in self._connectors:
+                        continue
+                    s, r = ln.local_coordinates(p)
+                    if not (0.0 <= s <= ln.length) or abs(r) > (n + 3) * 3.5:
+                        continue
+                    dh = abs((ln.heading_at(s) - h + np.pi) % (2 * np.pi) - np.pi)
+                    lat = ref.local_coordinates(ln.position(s, 0))[1]
+                    if dh > np.radians(150) and lat < 0:
+                        out.append(li)
+        self._opp[road] = out
+        return out
+
+    def _opposite_step(self) -> None:
+        w = self.world
+        ego = w.ego
+        fwd = self._ego_forward()
+        for c in list(self.cars):
+            if c.role == "opposite" and float(np.dot(c.position - ego.position, fwd)) < -OPP_AHEAD:
+                self._remove(c)
+        if not self.opposite_enabled or not self.sources_enabled or self._ego_road is None:
+            return
+        lanes = [li for li in self._opposite_lanes(self._ego_road) if li not in self.removed_lanes]
+        if not lanes:
+            return
+        s_route = w.ego_progress + OPP_AHEAD
+        if w.junction_s is not None and w.ego_progress < w.junction_s:
+            s_route = min(s_route, w.junction_s)
+        s_route = min(s_route, w.route.length)
+        point = w.route.point_at(s_route)
+        for li in lanes:
+            ln = w.layout.lane(li)
+            s = float(np.clip(ln.local_coordinates(point)[0], BackgroundCar.LENGTH / 2,
+                              ln.length - BackgroundCar.LENGTH / 2))
+            src = self._opp_sources.get(li)
+            if src is None:
+                src = self._opp_sources[li] = _Source("opposite", li)
+            src.s = s
+            pos = ln.position(s, 0.0)
+            if src.last is not None and src.last in self.cars and \
+                    np.linalg.norm(src.last.position - pos) <= self.opposite_spacing:
+                continue
+            if not self._room(li, s):
+                continue
+            c = self._new_car(li, s, self._cap(ln.speed_limit or 13.9), [li], "opposite")
+            if c is not None:
+                c.ignore_signals = True
+                src.last = c
+
+    # --- junction mode --------------------------------------------------------------------
+
+    def _route_junction(self):
+        """(junction, route entry lane, route exit lane) of the route's first junction."""
+        w = self.world
+        legs = [leg.lane for leg in w.route.legs]
+        for jn in w.layout.junctions:
+            for (k, m), con in jn.connectors.items():
+                if con in legs:
+                    return jn, jn.approaches.get(k), jn.exits.get(m)
+        return None, None, None
+
+    def _junction_mode(self) -> None:
+        w = self.world
+        if self._junction_state == "before" and w.junction_s is not None:
+            if w.ego_progress >= w.junction_s - (JUNCTION_BASE + JUNCTION_RATIO * w.ego.speed):
+                self._start_junction()
+        elif self._junction_state == "on":
+            jn = self._junction
+            if (w.ego.lane_index not in self._connectors and
+                    np.max(np.abs(w.ego.position - jn.center)) > jn.radius + 5.0 and
+                    w.ego_progress > w.junction_s):
+                self._junction_state = "after"
+
+    def _start_junction(self) -> None:
+        jn, entry, exit_ = self._route_junction()
+        if jn is None:
+            self._junction_state = "after"
+            return
+        self._junction = jn
+        self._junction_state = "on"
+        lay, rng = self.world.layout, self.world.rng
+        for k in sorted(jn.approaches):
+            li = jn.approaches[k]
+            if li == entry:
+                continue
+            ln = lay.lane(li)
+            s = max(ln.length - JUNCTION_SOURCE_DIST, BackgroundCar.LENGTH / 2)
+            active = float(rng.uniform(0.0, 1.0)) < JUNCTION_ACTIVE_P
+            if ln.length - s < JUNCTION_SOURCE_MIN:
+                continue
+            exits = [(m, con) for (kk, m), con in sorted(jn.connectors.items()) if kk == k]
+            self._junction_sources.append(_Source("junction", li, s, active=active,
+                                                  route=exits))
+        if exit_ is not None and self.sources_enabled:
+            ch = next((c for c in self.chains if exit_ in c.offset), None)
+            if ch is None:
+                ch = self._build_chain(exit_)
+                self.chains.append(ch)
+            ln = lay.lane(exit_)
+            for d in JUNCTION_EXIT_CARS:
+                if exit_ in self.removed_exits or exit_ in self.removed_lanes or d > ln.length - 3:
+                    continue
+                if self._room(exit_, d):
+                    self._new_car(exit_, d, self._cap(ln.speed_limit or 13.9),
+                                      ch.lanes[ch.lanes.index(exit_):], "exit")
+
+    def _junction_step(self) -> None:
+        jn = self._junction
+        if jn is None:
+            return
+        w = self.world
+        lay = w.layout
+        box_busy = self._box_busy(jn)
+        signalled = {li for tl in w.lights for li, _ in tl.lanes}
+        approaches = set(jn.approaches.values())
+        for c in self.cars:
+            if c.lane_index in approaches and c.role != "opposite":
+                c.hold_at_end = (self.entries_stopped and c.role == "junction") or (
+                    c.lane_index not in signalled and box_busy(c))
+            else:
+                c.hold_at_end = False
+        if self._junction_state != "on" or not self.sources_enabled:
+            return
+        for src in self._junction_sources:
+            src.spawned = [c for c in src.spawned if c in self.cars]
+            if not src.active or src.lane in self.removed_entries or src.lane in self.removed_lanes:
+                continue
+            if len(src.spawned) >= JUNCTION_MAX_ALIVE:
+                continue
+            ln = lay.lane(src.lane)
+            pos = ln.position(src.s, 0.0)
+            if src.last is not None and src.last in self.cars and \
+                    np.linalg.norm(src.last.position - pos) <= JUNCTION_SPAWN_DIST:
+                continue
+            exits = [(m, con) for m, con in src.route if jn.exits[m] not in self.removed_exits
+                     and jn.exits[m] not in self.removed_lanes]
+            if not exits or not self._room(src.lane, src.s):
+                continue
+            m, con = exits[min(int(w.rng.uniform(0.0, 1.0) * len(exits)), len(exits) - 1)]
+            c = self._new_car(src.lane, src.s, self._cap(ln.speed_limit or 11.0),
+                              [src.lane, con, jn.exits[m]], "junction")
+            if c is not None:
+                c.hold_at_end = self.entries_stopped
+                src.last = c
+                src.spawned.append(c)
+
+    def _box_busy(self, jn):
+        """A test for a car at an unsignalled entry: is another car (or the ego) in the box?"""
+        w = self.world
+        inside = [v for v in w.road.vehicles
+                  if np.max(np.abs(v.position - jn.center)) < jn.radius + 1.0]
+
+        def busy(car) -> bool:
+            return any(v is not car for v in inside)
+
+        return busy
+
+    # --- parked cars ----------------------------------------------------------------------
+
+    def _park(self) -> None:
+        w = self.world
+        lane_idx = w.layout.notes.get("parking")
+        if lane_idx is None:
+            return
+        ln = w.layout.lane(lane_idx)
+        others = [v.position for v in w.road.vehicles] + [o.position for o in w.road.objects]
+        for wk in w.walkers:
+            others += list(wk.path)
+        others = np.array(others).reshape(-1, 2)
+        route = w.route.points
+        length, width = 4.6 * PARK_SCALE, 1.9 * PARK_SCALE
+        s = PARK_SLOT / 2
+        while s <= ln.length - PARK_SLOT / 2:
+            p = ln.position(s, 0.0)
+            near_actor = len(others) and np.min(np.linalg.norm(others - p, axis=1)) < PARK_CLEAR
+            on_route = np.min(np.linalg.norm(route - p, axis=1)) < ln.width_at(s) / 2 + width
+            if not near_actor and not on_route:
+                prop = w.add_prop("parked", p, ln.heading_at(s), length=length, width=width)
+                prop.role = "parked"
+            s += PARK_SLOT
+
+    # --- helpers --------------------------------------------------------------------------
+
+    def _remove(self, c) -> None:
+        vs = self.world.road.vehicles
+        if c in vs:
+            vs.remove(c)
+        if c in self.cars:
+            self.cars.remove(c)
+
+    def _place(self, c, lane, s: float) -> None:
+        ln = self.world.layout.lane(lane)
+        c.position = ln.position(s, 0.0)
+        c.heading = ln.heading_at(s)
+        c.lane_index = lane
+        c.lane = ln
+
+    def _teleport(self, c, ch: _Chain, s: float) -> bool:
+        loc = ch.locate(s)
+        if loc is None or loc[0] in self._connectors or loc[1] > self.world.layout.lane(
+                loc[0]).length - c.LENGTH / 2:
+            return False
+        self._place(c, loc[0], loc[1])
+        c.target_lane_index = loc[0]
+        if c.route:
+            c.route = ch.lanes[ch.lanes.index(loc[0]):]
+        return True

@@ -16,6 +16,7 @@ from eta_bench.sim.traffic import BackgroundTraffic
 from eta_bench.record import DT
 
 LaneIndex = tuple[str, str, int]
+BACKGROUND_ROLES = ("road", "opposite", "junction", "exit", "flow")  # efficiency reference
 
 
 class Command(enum.IntEnum):
@@ -132,16 +133,39 @@ class StopSign:
 
 @dataclass
 class Flow:
-    """A source of traffic at the start of a lane."""
+    """A source of traffic on a lane path, in one of two forms.
+
+    Distance form (Bench2Drive's ActorFlow): a car is spawned at the source whenever the last
+    one is more than U(lo, hi) [m] away (redrawn after each spawn), at the constant flow speed,
+    optionally ignoring lights, and removed within 2 m of the sink. Time form (older builders):
+    a car every `gap` x U(0.8, 1.2) [s] between t0 and t1, when the source lane is clear.
+    """
 
     route: list[LaneIndex]
     speed: float  # [m/s] initial and target speed
-    gap: float  # [s] mean headway between spawned vehicles
+    gap: float | None = None  # [s] mean headway between spawned vehicles (time form)
     t0: float = 0.0  # [s] start time
     t1: float = 1e9  # [s] end time
     next_t: float = 0.0
-    min_spacing: float = 12.0  # [m] from the last vehicle in that lane before a spawn
+    min_spacing: float = 12.0  # [m] from the last vehicle in that lane before a spawn (time form)
     lane_change: bool = False
+    source_dist_interval: tuple[float, float] | None = None  # [m] (lo, hi), distance form
+    prefill: bool = False  # distance form: fill the path at the start (junction lanes skipped)
+    source_s: float = 0.0  # [m] source along route[0]
+    sink_s: float | None = None  # [m] sink along route[-1]; None: its end
+    ignore_lights: bool = False
+    next_dist: float = 0.0  # [m] drawn spacing to the next spawn
+    last: object = None  # the last car spawned
+    cars: list = field(default_factory=list)
+
+    def __post_init__(self):
+        if self.source_dist_interval is None and self.gap is None:
+            raise ValueError("a flow needs a time headway gap [s] or a source_dist_interval [m]")
+        if self.source_dist_interval is not None:
+            lo, hi = (float(x) for x in self.source_dist_interval)
+            if not 0.0 < lo <= hi:
+                raise ValueError(f"source_dist_interval must be 0 < lo <= hi, got {(lo, hi)}")
+            self.source_dist_interval = (lo, hi)
 
 
 @dataclass
@@ -303,14 +327,38 @@ class World:
     def add_flow(self, route: list[LaneIndex], speed: float, gap: float | None = None,
                  source_dist_interval: tuple[float, float] | None = None, prefill: bool = False,
                  **kw) -> Flow:
-        """A flow along `route` at `speed` [m/s]: by time headway `gap` [s], or (Bench2Drive's
-        ActorFlow) by a source distance interval [m]."""
+        """A flow along `route` at `speed` [m/s]: by time headway `gap` [s] (older form, cars
+        obey lights), or, Bench2Drive's ActorFlow, by a source distance interval (lo, hi) [m]
+        with an optional pre-filled path (cars ignore lights unless ignore_lights=False).
+        Other keywords: t0, t1 [s], source_s, sink_s [m], lane_change, min_spacing."""
         if source_dist_interval is not None:
-            gap = float(np.mean(source_dist_interval)) / max(float(speed), 0.1)
-        f = Flow(route=route, speed=speed, gap=gap, **kw)
+            kw.setdefault("ignore_lights", True)
+        f = Flow(route=[tuple(li) for li in route], speed=float(speed), gap=gap,
+                 source_dist_interval=source_dist_interval, prefill=prefill, **kw)
         f.next_t = f.t0
+        if f.source_dist_interval is not None:
+            f.next_dist = float(self.rng.uniform(*f.source_dist_interval))
+            if f.prefill:
+                self._prefill(f)
         self.flows.append(f)
         return f
+
+    def add_opposite_flow(self, lane: LaneIndex, s: float, frequency: tuple[float, float],
+                          speed_limit: float | None = None) -> Flow:
+        """Bench2Drive's OppositeActorFlow on `lane` around its point s [m]: with v the ego
+        lane's speed limit in km/h, the source is 1.5 v + 30 [m] upstream and the sink as far
+        downstream (both stop at the lane's ends, i.e. at junctions), cars spaced U(frequency)
+        [m], driving at v km/h."""
+        ln = self.layout.lane(lane)
+        if speed_limit is None:
+            ego_lane = self.ego.lane if self.ego is not None else None
+            speed_limit = (getattr(ego_lane, "speed_limit", None) or ln.speed_limit or 13.9)
+        v_kmh = 3.6 * float(speed_limit)
+        reach = 1.5 * v_kmh + 30.0  # [m] km/h read as metres, as Bench2Drive does
+        src = float(np.clip(s - reach, 2.5, ln.length - 2.5))
+        sink = float(np.clip(s + reach, src + 1.0, ln.length))
+        return self.add_flow([lane], v_kmh / 3.6, source_dist_interval=tuple(frequency),
+                             source_s=src, sink_s=sink)
 
     def add_trigger(self, condition, action) -> None:
         self.triggers.append(Trigger(condition, action))
@@ -383,31 +431,80 @@ class World:
             w for w in self.walkers]
 
     def background_speed(self) -> float:
-        """Mean speed of moving-capable background vehicles [m/s] (NaN when there are none)."""
-        sp = [v.speed for v in self.road.vehicles if v is not self.ego
-              and not isinstance(v, ac.EmergencyVehicle)]
+        """Mean speed [m/s] of the background and flow cars, the efficiency reference (NaN when
+        there are none)."""
+        sp = [v.speed for v in self.road.vehicles
+              if getattr(v, "role", None) in BACKGROUND_ROLES]
         return float(np.mean(sp)) if sp else float("nan")
 
     # --- stepping -------------------------------------------------------------------------
 
     def pre_step(self) -> None:
-        """Scripted behaviour before the physics tick: triggers, flows."""
+        """Scripted behaviour before the physics tick: triggers, background traffic, flows."""
         for tr in self.triggers:
             if not tr.fired and tr.condition(self):
                 tr.fired = True
                 tr.action(self)
+        self.background.step()
         for fl in self.flows:
-            if fl.t0 <= self.time <= fl.t1 and self.time >= fl.next_t:
+            if not fl.t0 <= self.time <= fl.t1:
+                continue
+            if fl.source_dist_interval is not None:
+                self._flow_spawn_by_distance(fl)
+            elif self.time >= fl.next_t:
                 lane = fl.route[0]
                 if self._lane_clear(lane, fl.min_spacing):
-                    self.add_car(lane, 0.0, fl.speed, route=fl.route, lane_change=fl.lane_change)
+                    self._flow_car(fl, lane, fl.source_s)
                     fl.next_t = self.time + fl.gap * float(self.rng.uniform(0.8, 1.2))
 
-    def _lane_clear(self, lane: LaneIndex, spacing: float) -> bool:
+    def _flow_car(self, fl: Flow, lane: LaneIndex, s: float) -> ac.TrafficCar:
+        k = fl.route.index(lane)
+        v = self.add_car(lane, s, fl.speed, route=fl.route[k:], lane_change=fl.lane_change)
+        v.role = "flow"
+        v.ignore_signals = fl.ignore_lights
+        fl.cars.append(v)
+        fl.last = v
+        return v
+
+    def _flow_spawn_by_distance(self, fl: Flow) -> None:
+        lane = fl.route[0]
+        src = self.layout.lane(lane).position(fl.source_s, 0.0)
+        alive = fl.last is not None and any(v is fl.last for v in self.road.vehicles)
+        if alive and np.linalg.norm(fl.last.position - src) <= fl.next_dist:
+            return
+        if not self._lane_clear(lane, 6.0, fl.source_s):
+            return
+        self._flow_car(fl, lane, fl.source_s)
+        fl.next_dist = float(self.rng.uniform(*fl.source_dist_interval))
+
+    def _prefill(self, fl: Flow) -> None:
+        """Cars along the flow's path from the sink back to the source, spaced U(lo, hi) [m],
+        none on junction lanes; the one nearest the source becomes the last spawned."""
+        connectors = {c for jn in self.layout.junctions for c in jn.connectors.values()}
+        pieces, total = [], 0.0
+        for k, li in enumerate(fl.route):
+            ln = self.layout.lane(li)
+            a = fl.source_s if k == 0 else 0.0
+            b = fl.sink_s if (k == len(fl.route) - 1 and fl.sink_s is not None) else ln.length
+            pieces.append((li, a, b, total))
+            total += max(b - a, 0.0)
+        d = total - 4.0
+        placed = []
+        while d > fl.next_dist * 0.5:
+            for li, a, b, off in pieces:
+                if off <= d <= off + (b - a):
+                    if li not in connectors:
+                        placed.append((li, a + d - off))
+                    break
+            d -= float(self.rng.uniform(*fl.source_dist_interval))
+        for li, s in placed:
+            self._flow_car(fl, li, s)
+
+    def _lane_clear(self, lane: LaneIndex, spacing: float, at: float = 0.0) -> bool:
         ln = self.layout.lane(lane)
         for v in self.road.vehicles:
             s, r = ln.local_coordinates(v.position)
-            if abs(r) < ln.width_at(0) and -spacing < s < spacing:
+            if abs(r) < ln.width_at(0) and -spacing < s - at < spacing:
                 return False
         return True
 
@@ -426,6 +523,16 @@ class World:
                 if (not nxt or last) and v.lane.local_coordinates(v.position)[0] > v.lane.length - 1.0:
                     continue
             keep.append(v)
+        # Flow cars within 2 m of their sink leave too.
+        for fl in self.flows:
+            if fl.sink_s is None or not fl.cars:
+                continue
+            fl.cars = [v for v in fl.cars if any(v is k for k in keep)]
+            for v in list(fl.cars):
+                if v.lane_index == fl.route[-1] and \
+                        v.lane.local_coordinates(v.position)[0] > fl.sink_s - 2.0:
+                    keep = [k for k in keep if k is not v]
+                    fl.cars.remove(v)
         self.road.vehicles[:] = keep
         self.time += DT
         self.tick += 1
