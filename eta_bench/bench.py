@@ -16,7 +16,8 @@ def _typical_env(route_type: str):
 
     env = make_type_env(route_type, seed=3)
     env.reset(seed=3)
-    # Both sides of the comparison simulate the same vehicles: no flow spawns new ones.
+    # Both sides of the comparison simulate the same vehicles (the background traffic placed at
+    # the start included): no flow spawns new ones.
     env.world.flows.clear()
     return env
 
@@ -47,6 +48,8 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
 
     agent = CruiseAgent()
 
+    counts = []
+
     def harness() -> float:
         env = _typical_env(route_type)
         t0 = time.perf_counter()
@@ -54,6 +57,7 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
         while n < ticks:
             obs = env.observation(("camera",), privileged=True)
             env.tick(agent.act(obs))
+            counts.append(len(env.road.vehicles))
             n += 1
         return n / (time.perf_counter() - t0)
 
@@ -102,7 +106,10 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
     env = _typical_env(route_type)
     return {
         "route_type": route_type,
-        "vehicles": len(env.road.vehicles),
+        "vehicles": len(env.road.vehicles),  # at the start, ego and background traffic included
+        "vehicles_mean": round(float(np.mean(counts)), 1),  # over the harness's ticks
+        "background_vehicles": sum(getattr(v, "role", None) is not None for v in env.road.vehicles),
+        "objects": len(env.road.objects),
         "ticks": ticks,
         "harness_ticks_per_s": round(h, 1),
         "raw_ticks_per_s": round(r, 1),

@@ -70,6 +70,20 @@ class BackgroundCar(ac.TrafficCar):
                     min(self.action["acceleration"], acc), -self.ACC_MAX, self.ACC_MAX))
 
 
+class FlowCar(ac.TrafficCar):
+    """A car of a distance-form flow (Bench2Drive's ActorFlow): it keeps the flow's constant
+    speed behind the cars of its own flow (they all drive at that speed), and brakes, as IDM,
+    only for anything else ahead (the ego, a car of another flow)."""
+
+    flow = None  # the Flow it belongs to
+
+    def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
+        if ego_vehicle is self and front_vehicle is not None and \
+                getattr(front_vehicle, "flow", None) is self.flow:
+            front_vehicle = None
+        return super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
+
+
 class _Chain:
     """Lanes that continue one another end to start: one background lane of the route."""
 

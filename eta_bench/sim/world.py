@@ -6,13 +6,13 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from highway_env.road.lane import CircularLane
+from highway_env.road.lane import CircularLane, StraightLane
 from highway_env.road.road import Road
 
 from eta_bench.sim import actors as ac
 from eta_bench.sim import roads
 from eta_bench.sim import scene as sc
-from eta_bench.sim.traffic import BackgroundTraffic
+from eta_bench.sim.traffic import BackgroundTraffic, FlowCar
 from eta_bench.record import DT
 
 LaneIndex = tuple[str, str, int]
@@ -177,11 +177,62 @@ class Trigger:
     fired: bool = False
 
 
+def _lane_coords(lane, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """highway-env's lane.local_coordinates for many points at once. Shape: (N, 2) -> 2 x (N,)."""
+    if type(lane) is StraightLane:
+        d = pts - lane.start
+        return (d[:, 0] * lane.direction[0] + d[:, 1] * lane.direction[1],
+                d[:, 0] * lane.direction_lateral[0] + d[:, 1] * lane.direction_lateral[1])
+    if type(lane) is CircularLane:
+        d = pts - lane.center
+        phi = np.arctan2(d[:, 1], d[:, 0])
+        phi = lane.start_phase + ((phi - lane.start_phase + np.pi) % (2 * np.pi) - np.pi)
+        r = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
+        return lane.direction * (phi - lane.start_phase) * lane.radius, lane.direction * (
+            lane.radius - r)
+    sr = np.array([lane.local_coordinates(p) for p in pts], dtype=float).reshape(-1, 2)
+    return sr[:, 0], sr[:, 1]
+
+
 class _Road(Road):
     """highway-env's road, with U-turns hidden from the connected-lane neighbour search: on a
     two-way road "b"->"a" both follows and precedes "a"->"b", so every oncoming car would take
     the cars in the other direction for its leader. And a connected lane, or an arc, counts a
-    car only between its ends (an arc's local coordinates extrapolate the circle beyond them)."""
+    car only between its ends (an arc's local coordinates extrapolate the circle beyond them).
+
+    The neighbour search and the collision pass are highway-env's, vectorised over all
+    vehicles with numpy (their per-pair Python loops make a tick cost grow with the square of
+    the vehicle count): during `act()` every car's lane coordinates on a lane are computed once
+    for all cars, and `step()` only calls highway-env's pairwise collision test for pairs close
+    enough to touch; both give the same answers as the loops."""
+
+    _snap = None  # during act(): (actors, positions, {lane index: (s, lat, on-lane)})
+
+    def act(self) -> None:
+        self._snap = self._snapshot()
+        try:
+            super().act()
+        finally:
+            self._snap = None
+
+    def _snapshot(self):
+        actors = self.vehicles + self.objects
+        pos = np.array([v.position for v in actors], dtype=float).reshape(-1, 2)
+        return actors, pos, {}
+
+    def _lane_view(self, snap, lane_index, lane):
+        actors, pos, cache = snap
+        hit = cache.get(lane_index)
+        if hit is None:
+            s, lat = _lane_coords(lane, pos)
+            if type(lane) in (StraightLane, CircularLane):  # constant width
+                on = (np.abs(lat) <= lane.width / 2 + 1) & (-lane.VEHICLE_LENGTH <= s) & (
+                    s < lane.length + lane.VEHICLE_LENGTH)
+            else:
+                on = np.array([lane.on_lane(p, a, b, margin=1) for p, a, b in zip(pos, s, lat)],
+                              dtype=bool)
+            hit = cache[lane_index] = (s, on)
+        return hit
 
     def neighbour_vehicles(self, vehicle, lane_index=None):
         lane_index = lane_index or vehicle.lane_index
@@ -190,35 +241,63 @@ class _Road(Road):
         lane = self.network.get_lane(lane_index)
         s = lane.local_coordinates(vehicle.position)[0]
         _from, _to, _id = lane_index
-        offsets = [(lane, 0.0)]
+        offsets = [(lane_index, lane, 0.0)]
         if self.neighbour_vehicles_connected_lanes:
             for nxt_to, nxt in self.network.graph.get(_to, {}).items():
                 if nxt_to != _from and nxt:
-                    offsets.append((nxt[min(_id, len(nxt) - 1)], lane.length))
+                    k = min(_id, len(nxt) - 1)
+                    offsets.append(((_to, nxt_to, k), nxt[k], lane.length))
             for frm, to_dict in self.network.graph.items():
                 if frm != _to and to_dict.get(_from):
-                    prev = to_dict[_from][min(_id, len(to_dict[_from]) - 1)]
-                    offsets.append((prev, -prev.length))
-        s_front = s_rear = v_front = v_rear = None
-        for v in self.vehicles + self.objects:
+                    k = min(_id, len(to_dict[_from]) - 1)
+                    prev = to_dict[_from][k]
+                    offsets.append(((frm, _from, k), prev, -prev.length))
+        snap = self._snap or self._snapshot()
+        actors = snap[0]
+        n = len(actors)
+        if n == 0:
+            return None, None
+        sv = np.full(n, np.nan)
+        free = np.ones(n, dtype=bool)
+        for k, v in enumerate(actors):
             if v is vehicle:
-                continue
-            for ln, off in offsets:
-                s_v, lat_v = ln.local_coordinates(v.position)
-                if not ln.on_lane(v.position, s_v, lat_v, margin=1):
-                    continue
-                if (off != 0.0 or isinstance(ln, CircularLane)) and not 0.0 <= s_v <= ln.length:
-                    # Beyond the ends of a connected lane, or of an arc (whose local coordinates
-                    # extrapolate the circle): that car is on another lane, not this one.
-                    continue
-                s_v += off
-                if s <= s_v and (s_front is None or s_v <= s_front):
-                    s_front, v_front = s_v, v
-                if s_v < s and (s_rear is None or s_v > s_rear):
-                    s_rear, v_rear = s_v, v
-                break
+                free[k] = False
+        for li, ln, off in offsets:
+            s_ln, on = self._lane_view(snap, li, ln)
+            m = on & free
+            if off != 0.0 or isinstance(ln, CircularLane):
+                # Beyond the ends of a connected lane, or of an arc (whose local coordinates
+                # extrapolate the circle): that car is on another lane, not this one.
+                m &= (0.0 <= s_ln) & (s_ln <= ln.length)
+            sv[m] = s_ln[m] + off
+            free &= ~m
+        v_front = v_rear = None
+        fr = np.flatnonzero(sv >= s)
+        if len(fr):
+            best = sv[fr].min()
+            v_front = actors[int(fr[sv[fr] == best][-1])]  # the loop kept the last of equals
+        re = np.flatnonzero(sv < s)
+        if len(re):
+            best = sv[re].max()
+            v_rear = actors[int(re[sv[re] == best][0])]
         return v_front, v_rear
 
+    def step(self, dt: float) -> None:
+        for vehicle in self.vehicles:
+            vehicle.step(dt)
+        vs, objs = self.vehicles, self.objects
+        allv = vs + objs
+        if len(vs) == 0:
+            return
+        pos = np.array([v.position for v in allv], dtype=float).reshape(-1, 2)
+        diag = np.array([v.diagonal for v in allv], dtype=float)
+        speed = np.array([abs(getattr(v, "speed", 0.0)) for v in vs], dtype=float)
+        # Shape: (V, V + O) pair distances against highway-env's spherical pre-check, padded.
+        d = np.sqrt(((pos[:len(vs), None, :] - pos[None, :, :]) ** 2).sum(-1))
+        near = d <= (diag[:len(vs), None] + diag[None, :]) / 2 + speed[:, None] * dt + 1e-6
+        for i, j in zip(*np.nonzero(near)):
+            if j > i:  # the pairs highway-env's loops visit, in their order
+                vs[i].handle_collisions(allv[j], dt)
 
 class World:
     """What a scenario builder fills and the env steps. Builders call the add_* methods."""
@@ -459,8 +538,10 @@ class World:
 
     def _flow_car(self, fl: Flow, lane: LaneIndex, s: float) -> ac.TrafficCar:
         k = fl.route.index(lane)
-        v = self.add_car(lane, s, fl.speed, route=fl.route[k:], lane_change=fl.lane_change)
+        cls = FlowCar if fl.source_dist_interval is not None else ac.TrafficCar
+        v = self.add_car(lane, s, fl.speed, route=fl.route[k:], lane_change=fl.lane_change, cls=cls)
         v.role = "flow"
+        v.flow = fl
         v.ignore_signals = fl.ignore_lights
         fl.cars.append(v)
         fl.last = v
