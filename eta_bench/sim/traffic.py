@@ -180,6 +180,7 @@ class BackgroundTraffic:
         self._junction_state = "before"  # "before", "on", "after"
         self._ego_road = None
         self._populated = False
+        self._roads_cache, self._roads_for = None, None  # the route's roads, for that route
         self._connectors: set = set()
         for jn in world.layout.junctions:
             self._connectors.update(jn.connectors.values())
@@ -373,10 +374,13 @@ class BackgroundTraffic:
         return max(v, 0.0)
 
     def _route_roads(self) -> list:
+        if self._roads_for is self.world.route:
+            return self._roads_cache
         roads = []
         for leg in self.world.route.legs:
             if not roads or roads[-1] != leg.lane[:2]:
                 roads.append(leg.lane[:2])
+        self._roads_cache, self._roads_for = roads, self.world.route
         return roads
 
     def _build_chain(self, start) -> _Chain:
@@ -422,8 +426,8 @@ class BackgroundTraffic:
         if li is None or li in self._connectors:
             return
         road = li[:2]
-        if road == self._ego_road:
-            return
+        if road == self._ego_road or road not in self._route_roads():
+            return  # the same road, or off the route (overtaking through the oncoming lane)
         self._ego_road = road
         net = self.world.layout.network
         active = []
@@ -521,6 +525,12 @@ class BackgroundTraffic:
         for ch in self._active:
             e = self._ego_s(ch)
             cars = self._chain_cars(ch)
+            for c, s in cars:
+                if c.role == "exit":  # junction-mode cars on a route exit: speed rule only
+                    c.target_speed = self.target_speed(abs(s - e), s > e, limit, v_ego)
+                    c.hold = self.front_stopped and s > e
+                    seen.add(id(c))
+            cars = [(c, s) for c, s in cars if c.role == "road"]
             ahead = sorted([(s, c) for c, s in cars if s > e], key=lambda t: t[0])
             behind = sorted([(s, c) for c, s in cars if s <= e], key=lambda t: -t[0])
             for s, c in ahead[ROAD_FRONT:]:
@@ -653,6 +663,9 @@ class BackgroundTraffic:
                     np.max(np.abs(w.ego.position - jn.center)) > jn.radius + 5.0 and
                     w.ego_progress > w.junction_s):
                 self._junction_state = "after"
+                for c in self.cars:
+                    if c.role == "exit":  # back in road mode: they are the cars ahead now
+                        c.role = "road"
 
     def _start_junction(self) -> None:
         jn, entry, exit_ = self._route_junction()
@@ -724,6 +737,7 @@ class BackgroundTraffic:
                               [src.lane, con, jn.exits[m]], "junction")
             if c is not None:
                 c.hold_at_end = self.entries_stopped
+                c.source = src
                 src.last = c
                 src.spawned.append(c)
 

@@ -19,6 +19,7 @@ def scene(extra=None, length=200.0, n_back=0, v0=0.0, start=5.0):
 
     def build(params, rng):
         w = World(roads.straight_road(length, 1, n_back, 13.9), rng)
+        w.background.enabled = False  # these scenes test the detectors, not the traffic
         w.set_route([Leg(LANE, start, length - 5.0)])
         w.spawn_ego(speed=v0)
         if extra:

@@ -197,8 +197,13 @@ def test_junction_sources_and_clear_junction():
     # The connector starts 75 m into the route.
     assert w.junction_s == pytest.approx(75.0, abs=1.0)
     assert flip[0] == pytest.approx(75.0 - (30.0 + 1.5 * flip[1]), abs=1.0)
+    # Two cars on the route exit at 30 and 45 m.
+    ex = w.layout.lane(jn.exits[0])
+    exit_s = sorted(ex.local_coordinates(v.position)[0] for v in _bg(w, "exit"))
+    assert exit_s == pytest.approx([30.0, 45.0], abs=0.6)  # one tick driven
     _drive_straight(env, 12.0)
-    assert _bg(w, "junction") and _bg(w, "exit") is not None
+    src_lanes = {v.source.lane for v in _bg(w, "junction")}
+    assert src_lanes and src_lanes <= {jn.approaches[k] for k in (0, 1, 3)}
     assert len(_bg(w, "junction")) <= 6 * 3
     w.background.clear_junction()
     inside = [v for v in _bg(w) if np.max(np.abs(v.position - jn.center)) < jn.radius]
