@@ -45,6 +45,8 @@ class BackgroundCar(ac.TrafficCar):
     """A background car: fixed lane (no lane changes), target speed set by the traffic manager
     each tick; `hold` brings it to a stop, `hold_at_end` stops it before the end of its lane."""
 
+    DISTANCE_WANTED = 10.0 + ac.TrafficCar.LENGTH  # [m] centre to centre: 10 m bumper gap (TM)
+
     def __init__(self, *args, role: str = "road", **kw):
         super().__init__(*args, **kw)
         self.role = role  # "road", "opposite", "junction", "exit"
@@ -426,6 +428,13 @@ class BackgroundTraffic:
         if li is None or li in self._connectors:
             return
         road = li[:2]
+        parking = tuple(self.world.layout.notes.get("parking", ("", "")))[:2]
+        if road == parking:  # a parking strip carries no traffic: the route's first road does
+            if self._ego_road is not None:
+                return
+            road = next((r for r in self._route_roads() if r != parking), None)
+            if road is None:
+                return
         if road == self._ego_road or road not in self._route_roads():
             return  # the same road, or off the route (overtaking through the oncoming lane)
         self._ego_road = road
