@@ -152,8 +152,9 @@ class BackgroundTraffic:
     refilled from behind; oncoming sources; junction sources on the approach to a junction.
 
     Every world owns one (`world.background`). Builders steer it with the methods below, at
-    the moments Bench2Drive's scenarios send the matching BackgroundManager message. Speeds are
-    in m/s, distances in m along the route.
+    the moments Bench2Drive's scenarios send the matching BackgroundManager message; a message
+    takes effect at the next `step` (the same tick when a trigger sends it). Speeds are in m/s,
+    distances in m along the route.
     """
 
     def __init__(self, world: "World"):
@@ -246,22 +247,18 @@ class BackgroundTraffic:
     def stop_front(self) -> None:
         """Cars ahead of the ego on its road stop (target speed 0, brake lights)."""
         self.front_stopped = True
-        self._road_step()
 
     def start_front(self) -> None:
         """Cars stopped by stop_front drive again."""
         self.front_stopped = False
-        self._road_step()
 
     def stop_back(self) -> None:
         """Cars behind the ego stop."""
         self.back_stopped = True
-        self._road_step()
 
     def start_back(self) -> None:
         """Cars stopped by stop_back drive again."""
         self.back_stopped = False
-        self._road_step()
 
     def remove_lane(self, lane: "LaneIndex") -> None:
         """Remove the cars of that lane (and its continuation on the route); spawn none there."""
@@ -309,7 +306,6 @@ class BackgroundTraffic:
     def stop_entries(self) -> None:
         """Cars on the other entries of the route's next junction stop before it."""
         self.entries_stopped = True
-        self._junction_step()
 
     def remove_entries(self, lanes: list) -> None:
         """No junction source on these entry lanes."""
@@ -545,10 +541,12 @@ class BackgroundTraffic:
             for s, c in ahead[ROAD_FRONT:]:
                 self._remove(c)  # surplus front car
             ahead = ahead[:ROAD_FRONT]
+            # Far behind: gone (beyond the source, which sits Rmax behind the ego).
+            far = max(BEHIND_DELETE, RMAX_BASE + RADIUS_RATIO * v_ego + ROAD_SPACING)
             for s, c in behind:
-                if e - s > BEHIND_DELETE:
+                if e - s > far:
                     self._remove(c)
-            behind = [(s, c) for s, c in behind if e - s <= BEHIND_DELETE]
+            behind = [(s, c) for s, c in behind if e - s <= far]
             for s, c in ahead:
                 c.target_speed = self.target_speed(s - e, True, limit, v_ego)
                 c.hold = self.front_stopped
