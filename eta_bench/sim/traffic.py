@@ -54,10 +54,31 @@ class BackgroundCar(ac.TrafficCar):
         self.hold_at_end = False
         self.source = None
 
+    connectors: frozenset = frozenset()  # the junction lanes of the world, set at spawn
+
+    def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
+        if ego_vehicle is self and front_vehicle is not None and not self._leads(front_vehicle):
+            front_vehicle = None
+        return super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
+
+    def _leads(self, other) -> bool:
+        """In a junction, highway-env's lane test takes a car on a crossing or diverging
+        connector for a leader (within a lane width of the arc), and two such cars wait for
+        each other for good. There, only a car in this car's path (laterally within the two
+        half widths) and heading its way (within 45 degrees) leads it."""
+        lane = getattr(other, "lane_index", None)
+        if lane == self.lane_index or (self.lane_index not in self.connectors
+                                       and lane not in self.connectors):
+            return True
+        dh = abs((other.heading - self.heading + np.pi) % (2 * np.pi) - np.pi)
+        lat = abs(self.lane.local_coordinates(other.position)[1]) if self.lane is not None else 0.0
+        return dh < np.radians(45) and lat < (self.WIDTH + other.WIDTH) / 2 + 0.3
+
     def act(self, action=None):
+        # highway-env freezes a crashed car for good; traffic that touched another car drives
+        # on (the contact's push has separated them), else one scrape blocks a junction.
+        self.crashed = False
         super().act(action)
-        if self.crashed:
-            return
         if self.hold:
             self.action["acceleration"] = float(min(self.action["acceleration"],
                                                     -min(4.0, self.speed / 0.05)))
@@ -78,6 +99,10 @@ class FlowCar(ac.TrafficCar):
     only for anything else ahead (the ego, a car of another flow)."""
 
     flow = None  # the Flow it belongs to
+
+    def act(self, action=None):
+        self.crashed = False  # as BackgroundCar: a scrape does not freeze it
+        super().act(action)
 
     def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
         if ego_vehicle is self and front_vehicle is not None and \
@@ -184,9 +209,9 @@ class BackgroundTraffic:
         self._ego_road = None
         self._populated = False
         self._roads_cache, self._roads_for = None, None  # the route's roads, for that route
-        self._connectors: set = set()
-        for jn in world.layout.junctions:
-            self._connectors.update(jn.connectors.values())
+        self._rj, self._rj_for = (None, None, None), None  # the route's junction, for that route
+        self._connectors = frozenset(c for jn in world.layout.junctions
+                                     for c in jn.connectors.values())
 
     # --- lifecycle (called by World / EtaEnv) -------------------------------------------
 
@@ -504,6 +529,7 @@ class BackgroundTraffic:
             return None
         c = w.add_car(lane, s, speed, route=route, target_speed=speed, cls=BackgroundCar)
         c.role = role
+        c.connectors = self._connectors
         self.cars.append(c)
         return c
 
@@ -651,6 +677,13 @@ class BackgroundTraffic:
 
     def _route_junction(self):
         """(junction, route entry lane, route exit lane) of the route's first junction."""
+        if self._rj_for is self.world.route:
+            return self._rj
+        self._rj_for = self.world.route
+        self._rj = self._find_route_junction()
+        return self._rj
+
+    def _find_route_junction(self):
         w = self.world
         legs = [leg.lane for leg in w.route.legs]
         for jn in w.layout.junctions:
@@ -667,7 +700,7 @@ class BackgroundTraffic:
         elif self._junction_state == "on":
             jn = self._junction
             if (w.ego.lane_index not in self._connectors and
-                    np.max(np.abs(w.ego.position - jn.center)) > jn.radius + 5.0 and
+                    np.max(np.abs(w.ego.position - jn.center)) > jn.radius and
                     w.ego_progress > w.junction_s):
                 self._junction_state = "after"
                 for c in self.cars:
@@ -708,18 +741,16 @@ class BackgroundTraffic:
                                       ch.lanes[ch.lanes.index(exit_):], "exit")
 
     def _junction_step(self) -> None:
-        jn = self._junction
+        jn = self._junction or self._route_junction()[0]
         if jn is None:
             return
         w = self.world
         lay = w.layout
         box_busy = self._box_busy(jn)
-        signalled = {li for tl in w.lights for li, _ in tl.lanes}
         approaches = set(jn.approaches.values())
         for c in self.cars:
             if c.lane_index in approaches and c.role != "opposite":
-                c.hold_at_end = (self.entries_stopped and c.role == "junction") or (
-                    c.lane_index not in signalled and box_busy(c))
+                c.hold_at_end = (self.entries_stopped and c.role == "junction") or box_busy(c)
             else:
                 c.hold_at_end = False
         if self._junction_state != "on" or not self.sources_enabled:
@@ -749,13 +780,17 @@ class BackgroundTraffic:
                 src.spawned.append(c)
 
     def _box_busy(self, jn):
-        """A test for a car at an unsignalled entry: is another car (or the ego) in the box?"""
+        """A test for a car at an entry: is a car from another entry (or the ego) in the box?
+        Background cars enter one stream at a time, a stand-in for Traffic Manager's
+        collision avoidance (cars of the same entry follow one another in)."""
         w = self.world
         inside = [v for v in w.road.vehicles
                   if np.max(np.abs(v.position - jn.center)) < jn.radius + 1.0]
 
         def busy(car) -> bool:
-            return any(v is not car for v in inside)
+            node = car.lane_index[1]  # the approach's end node, where its connectors start
+            return any(v is not car and (v.lane_index is None or v.lane_index[0] != node)
+                       for v in inside)
 
         return busy
 
