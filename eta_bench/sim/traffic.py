@@ -558,7 +558,8 @@ class BackgroundTraffic:
             cars = self._chain_cars(ch)
             for c, s in cars:
                 if c.role == "exit":  # junction-mode cars on a route exit: speed rule only
-                    c.target_speed = self.target_speed(abs(s - e), s > e, limit, v_ego)
+                    d = 0.0 if self._past_junction(c) else abs(s - e)
+                    c.target_speed = self.target_speed(d, s > e, limit, v_ego)
                     c.hold = self.front_stopped and s > e
                     seen.add(id(c))
             cars = [(c, s) for c, s in cars if c.role == "road"]
@@ -574,7 +575,11 @@ class BackgroundTraffic:
                     self._remove(c)
             behind = [(s, c) for s, c in behind if e - s <= far]
             for s, c in ahead:
-                c.target_speed = self.target_speed(s - e, True, limit, v_ego)
+                # Inside a junction, or past it while the ego has not crossed it yet, a car
+                # drives at the limit: standing there, its queue would back up into the box
+                # and hold every other entry.
+                d = 0.0 if self._past_junction(c) else s - e
+                c.target_speed = self.target_speed(d, True, limit, v_ego)
                 c.hold = self.front_stopped
                 seen.add(id(c))
             for s, c in behind:
@@ -674,6 +679,13 @@ class BackgroundTraffic:
                 src.last = c
 
     # --- junction mode --------------------------------------------------------------------
+
+    def _past_junction(self, c) -> bool:
+        if c.lane_index in self._connectors:
+            return True
+        jn = self._junction
+        return self._junction_state == "on" and jn is not None and \
+            c.lane_index in jn.exits.values()
 
     def _route_junction(self):
         """(junction, route entry lane, route exit lane) of the route's first junction."""

@@ -354,3 +354,23 @@ def test_vectorised_neighbour_search_matches_the_loop(build):
                 assert road.neighbour_vehicles(v, li) == _loop_neighbours(road, v, li)
                 checked += 1
     assert checked > 200
+
+
+def test_junction_traffic_does_not_lock_up_in_the_box():
+    """Cars from four entries cross one box for a minute: none stands in it for long."""
+    env = _env(_junction_world, seed=4)
+    w = env.world
+    jn = w.layout.junctions[0]
+    while w.background._junction_state != "on":
+        e = w.ego
+        env.tick([np.clip((7.0 - e.speed) / 3.0, -1, 1), 0.0])
+    standing, worst, through = {}, 0, set()
+    for _ in range(int(60 / DT)):
+        env.tick([-1.0, 0.0])  # the ego stops short of the box and waits there
+        for v in _bg(w):
+            if np.max(np.abs(v.position - jn.center)) < jn.radius:
+                through.add(id(v))
+                standing[id(v)] = standing.get(id(v), 0) + 1 if v.speed < 0.1 else 0
+                worst = max(worst, standing[id(v)])
+    assert np.max(np.abs(w.ego.position - jn.center)) > jn.radius
+    assert len(through) >= 6 and worst * DT < 10.0
