@@ -206,7 +206,7 @@ class _Road(Road):
     for all cars, and `step()` only calls highway-env's pairwise collision test for pairs close
     enough to touch; both give the same answers as the loops."""
 
-    _snap = None  # during act(): (actors, positions, {lane index: (s, lat, on-lane)})
+    _snap = None  # during act(): (actors, positions, {lane index: (s, on-lane)})
 
     def act(self) -> None:
         self._snap = self._snapshot()
