@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from eta_bench.record import DT
 from eta_bench.sim import actors as ac
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -33,6 +34,7 @@ JUNCTION_ACTIVE_P = 0.8  # each junction source is active with this probability
 JUNCTION_SPAWN_DIST = 15.0  # [m]
 JUNCTION_MAX_ALIVE = 6  # cars per junction source
 JUNCTION_EXIT_CARS = (30.0, 45.0)  # [m] along each route exit
+EGO_CLAIM_S = 1.5  # [s] an ego standing this long at an unsignalled entry goes next
 # Parked cars in the parking strips (R1's parked meshes, scale 0.9).
 PARK_SLOT = 6.5  # [m] slot pitch
 PARK_SCALE = 0.9
@@ -41,18 +43,11 @@ SPAWN_CLEAR = 8.0  # [m] a spawn needs this much room around its point
 CONNECT_TOL = 1.0  # [m] lane end to lane start for two lanes to be one chain
 
 
-class BackgroundCar(ac.TrafficCar):
-    """A background car: fixed lane (no lane changes), target speed set by the traffic manager
-    each tick; `hold` brings it to a stop, `hold_at_end` stops it before the end of its lane."""
-
-    DISTANCE_WANTED = 10.0 + ac.TrafficCar.LENGTH  # [m] centre to centre: 10 m bumper gap (TM)
-
-    def __init__(self, *args, role: str = "road", **kw):
-        super().__init__(*args, **kw)
-        self.role = role  # "road", "opposite", "junction", "exit"
-        self.hold = False
-        self.hold_at_end = False
-        self.source = None
+class _Manners(ac.TrafficCar):
+    """Junction manners for background and flow cars: no crossing car as a leader, and a
+    scrape does not freeze them (highway-env freezes a crashed car for good; traffic that
+    touched another car drives on once the contact's push has separated them, else one
+    scrape blocks a junction)."""
 
     connectors: frozenset = frozenset()  # the junction lanes of the world, set at spawn
 
@@ -75,9 +70,24 @@ class BackgroundCar(ac.TrafficCar):
         return dh < np.radians(45) and lat < (self.WIDTH + other.WIDTH) / 2 + 0.3
 
     def act(self, action=None):
-        # highway-env freezes a crashed car for good; traffic that touched another car drives
-        # on (the contact's push has separated them), else one scrape blocks a junction.
         self.crashed = False
+        super().act(action)
+
+
+class BackgroundCar(_Manners):
+    """A background car: fixed lane (no lane changes), target speed set by the traffic manager
+    each tick; `hold` brings it to a stop, `hold_at_end` stops it before the end of its lane."""
+
+    DISTANCE_WANTED = 10.0 + ac.TrafficCar.LENGTH  # [m] centre to centre: 10 m bumper gap (TM)
+
+    def __init__(self, *args, role: str = "road", **kw):
+        super().__init__(*args, **kw)
+        self.role = role  # "road", "opposite", "junction", "exit"
+        self.hold = False
+        self.hold_at_end = False
+        self.source = None
+
+    def act(self, action=None):
         super().act(action)
         if self.hold:
             self.action["acceleration"] = float(min(self.action["acceleration"],
@@ -93,19 +103,16 @@ class BackgroundCar(ac.TrafficCar):
                     min(self.action["acceleration"], acc), -self.ACC_MAX, self.ACC_MAX))
 
 
-class FlowCar(ac.TrafficCar):
-    """A car of a distance-form flow (Bench2Drive's ActorFlow): it keeps the flow's constant
-    speed behind the cars of its own flow (they all drive at that speed), and brakes, as IDM,
-    only for anything else ahead (the ego, a car of another flow)."""
+class FlowCar(_Manners):
+    """A flow's car. In a distance-form flow (Bench2Drive's ActorFlow) it keeps the flow's
+    constant speed behind the cars of its own flow (they all drive at that speed), and brakes,
+    as IDM, only for anything else ahead (the ego, a car of another flow)."""
 
     flow = None  # the Flow it belongs to
 
-    def act(self, action=None):
-        self.crashed = False  # as BackgroundCar: a scrape does not freeze it
-        super().act(action)
-
     def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
-        if ego_vehicle is self and front_vehicle is not None and \
+        if ego_vehicle is self and front_vehicle is not None and self.flow is not None and \
+                self.flow.source_dist_interval is not None and \
                 getattr(front_vehicle, "flow", None) is self.flow:
             front_vehicle = None
         return super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
@@ -205,6 +212,7 @@ class BackgroundTraffic:
         self._opp_sources: dict = {}  # oncoming lane -> _Source
         self._junction_sources: list[_Source] = []
         self._junction = None
+        self._ego_wait = 0.0  # [s] the ego has stood at an unsignalled junction entry
         self._junction_state = "before"  # "before", "on", "after"
         self._ego_road = None
         self._populated = False
@@ -367,6 +375,11 @@ class BackgroundTraffic:
         self.sources_enabled = bool(enabled)
 
     # --- queries --------------------------------------------------------------------------
+
+    @property
+    def connectors(self) -> frozenset:
+        """The lanes inside the layout's junctions."""
+        return self._connectors
 
     def counts(self, lane: "LaneIndex") -> tuple[int, int]:
         """(ahead, behind) of the ego: road-mode cars on the background lane holding `lane`."""
@@ -798,6 +811,15 @@ class BackgroundTraffic:
         w = self.world
         inside = [v for v in w.road.vehicles
                   if np.max(np.abs(v.position - jn.center)) < jn.radius + 1.0]
+        # An ego that has stood at an unsignalled entry for EGO_CLAIM_S has its turn next
+        # (first come, first served, as at an all-way stop).
+        ego = w.ego
+        waiting = (ego.speed < 0.5 and ego.lane_index in jn.approaches.values() and
+                   ego.lane_index not in {li for tl in w.lights for li, _ in tl.lanes} and
+                   ego.lane.length - ego.lane.local_coordinates(ego.position)[0] < 12.0)
+        self._ego_wait = self._ego_wait + DT if waiting else 0.0
+        if self._ego_wait >= EGO_CLAIM_S:
+            inside.append(ego)
 
         def busy(car) -> bool:
             node = car.lane_index[1]  # the approach's end node, where its connectors start

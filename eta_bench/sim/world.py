@@ -538,10 +538,11 @@ class World:
 
     def _flow_car(self, fl: Flow, lane: LaneIndex, s: float) -> ac.TrafficCar:
         k = fl.route.index(lane)
-        cls = FlowCar if fl.source_dist_interval is not None else ac.TrafficCar
-        v = self.add_car(lane, s, fl.speed, route=fl.route[k:], lane_change=fl.lane_change, cls=cls)
+        v = self.add_car(lane, s, fl.speed, route=fl.route[k:], lane_change=fl.lane_change,
+                         cls=FlowCar)
         v.role = "flow"
         v.flow = fl
+        v.connectors = self.background.connectors
         v.ignore_signals = fl.ignore_lights
         fl.cars.append(v)
         fl.last = v
