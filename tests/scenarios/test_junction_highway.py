@@ -9,6 +9,7 @@ from eta_bench.scenarios import registry
 from eta_bench.scenarios.gym import make_env
 from eta_bench.scenarios.registry import ScenarioError
 from eta_bench.sim.world import RouteSpec
+from eta_bench.sim.traffic import FlowCar
 
 # Bench2Drive's route figures per type, from the spec: route length L, trigger position, turn@
 # and its sign (+1 right, -1 left, 0 straight; None: either). Where this world draws a figure
@@ -160,7 +161,8 @@ def test_interurban_flow_is_oncoming_across_a_left_exit():
     fwd = w.route.forward[0]
     for _ in range(200):
         env.tick([0.0, 0.0])
-    cars = [v for v in w.road.vehicles if v is not w.ego]
+    # The flow's cars, not the background traffic that drives beside the ego.
+    cars = [v for v in w.road.vehicles if isinstance(v, FlowCar)]
     assert cars and all(np.dot([np.cos(c.heading), np.sin(c.heading)], fwd) < -0.9 for c in cars)
     assert _turn_at(w.route)[1] == -1
 
