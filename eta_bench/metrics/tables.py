@@ -48,6 +48,29 @@ def abilities_of(scenario_type: str) -> tuple[str, ...]:
     return tuple(a for a in ABILITY_NAMES if scenario_type in ABILITIES[a])
 
 
+# The 27 types whose scenario runs a ScenarioTimeout (240 s, penalty 0.7) from its trigger to
+# its end, during which the blocked test is off (b2d-scenarios.md section 0, R4, R11). The
+# other 17 have none: ControlLoss, HardBreakRoute, DynamicObjectCrossing,
+# ParkingCrossingPedestrian, PedestrianCrossing, ParkingCutIn, StaticCutIn, both
+# OppositeVehicle*, both VehicleTurningRoute*, YieldToEmergencyVehicle, HighwayCutIn, 4 Vanilla*.
+SCENARIO_TIMEOUT_TYPES: frozenset[str] = frozenset({
+    "Accident", "AccidentTwoWays", "ParkedObstacle", "ParkedObstacleTwoWays",
+    "ConstructionObstacle", "ConstructionObstacleTwoWays", "HazardAtSideLane",
+    "HazardAtSideLaneTwoWays", "VehicleOpensDoorTwoWays", "BlockedIntersection",
+    "InvadingTurn", "SignalizedJunctionLeftTurn", "NonSignalizedJunctionLeftTurn",
+    "SignalizedJunctionLeftTurnEnterFlow", "NonSignalizedJunctionLeftTurnEnterFlow",
+    "SignalizedJunctionRightTurn", "NonSignalizedJunctionRightTurn", "EnterActorFlow",
+    "CrossingBicycleFlow", "HighwayExit", "MergerIntoSlowTraffic", "MergerIntoSlowTrafficV2",
+    "InterurbanActorFlow", "InterurbanAdvancedActorFlow", "ParkingExit",
+    "SequentialLaneChange", "T_Junction",
+})
+SCENARIO_TIMEOUT_S = 240.0  # [s]
+
+
+def has_scenario_timeout(scenario_type: str) -> bool:
+    return scenario_type in SCENARIO_TIMEOUT_TYPES
+
+
 # Infraction factor per event kind (1.0: logged, no penalty). outside_route_lanes is
 # applied as (1 - pct/100) once, see metrics.route.
 PENALTY: dict[EventKind, float] = {

@@ -59,7 +59,8 @@ class EgoVehicle(Vehicle):
     def __init__(self, road, position, heading=0.0, speed=0.0):
         super().__init__(road, position, heading, speed)
         # highway-env's collision freezes the car and ends stock episodes; Bench2Drive keeps
-        # driving, so the ego is a ghost to highway-env and our event monitor records contacts.
+        # driving. So highway-env does not test the ego: eta_bench.sim.physics makes its
+        # contacts solid and the event monitor records them.
         self.collidable = False
         self.kind = "ego"
         self.actor_id = 0
@@ -86,6 +87,7 @@ class TrafficCar(IDMVehicle):
         self.signals = None  # set by the world: callable(vehicle) -> distance to a stop, or None
         self.ignore_signals = False
         self.finished = False
+        self.hand_brake = False  # True: a solid body that never moves (eta_bench.sim.physics)
 
     def act(self, action=None):
         if self.crashed:
@@ -134,7 +136,7 @@ class EmergencyVehicle(TrafficCar):
 
 
 class StaticProp(Obstacle):
-    """A solid, static object: parked car, cone, accident car, debris, an open door."""
+    """A static object: parked car, cone, accident car, an open door (solid), debris (flat)."""
 
     def __init__(self, road, position, heading=0.0, kind="cone", length=None, width=None):
         size = {"cone": (0.5, 0.5), "parked": (4.6, 1.9), "accident": (4.6, 1.9),
@@ -177,8 +179,12 @@ class Walker:
         self.position = self.path[0].copy()
         self.heading = float(np.arctan2(seg[0][1], seg[0][0]))
         self.done = False
+        self.hit = False  # hit by the ego: stopped where it was pushed to, for good
 
     def update(self, dt: float, ego_progress: float) -> None:
+        if self.hit:
+            self.speed = 0.0
+            return
         if not self.active and self.trigger is not None and ego_progress >= self.trigger:
             self.active = True
         if not self.active or self.done:

@@ -11,14 +11,15 @@ from highway_env.envs.common.abstract import AbstractEnv
 from highway_env.envs.common.action import action_factory
 from highway_env.envs.common.observation import ObservationType
 
+import eta_bench
+from eta_bench.metrics.tables import has_scenario_timeout
 from eta_bench.record import DT, TICK_HZ, TRACE_FIELDS, EpisodeLog, EventKind, Termination
 from eta_bench.sim.events import EventMonitor
+from eta_bench.sim.physics import Physics
 from eta_bench.sim.world import RouteSpec, World
 
 ACC_RANGE = (-5.0, 5.0)  # [m/s2] control -1..1 maps to this (highway-env's ContinuousAction)
 STEER_RANGE = (-np.pi / 4, np.pi / 4)  # [rad]
-ROUTE_TIMEOUT_BASE = 30.0  # [s] route timeout = base + length / min average speed
-ROUTE_MIN_AVG_SPEED = 2.0  # [m/s]
 
 # Rendering variations ("weather"): per-channel RGB gain applied to camera frames.
 WEATHER_GAIN = {0: (1.0, 1.0, 1.0), 1: (0.85, 0.85, 0.9), 2: (0.75, 0.6, 0.5), 3: (0.7, 0.75, 0.8)}
@@ -64,7 +65,8 @@ class _CameraObservation(ObservationType):
 class EtaEnv(AbstractEnv):
     """A route of one scenario type in highway-env at 20 Hz, driven by continuous controls.
 
-    Collisions do not end the route (Bench2Drive keeps driving); they are recorded as events.
+    Bodies are solid (eta_bench.sim.physics); collisions do not end the route (Bench2Drive
+    keeps driving), they are recorded as events.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": TICK_HZ}
@@ -79,6 +81,7 @@ class EtaEnv(AbstractEnv):
         self.camera = Camera(camera_config or CameraConfig())
         self.bev = BirdsEye(BevConfig())
         self.world: World | None = None
+        self.physics: Physics | None = None
         self.monitor: EventMonitor | None = None
         super().__init__(config=config, render_mode=render_mode)
 
@@ -91,7 +94,7 @@ class EtaEnv(AbstractEnv):
             "simulation_frequency": TICK_HZ,
             "policy_frequency": TICK_HZ,
             "neighbour_vehicles_connected_lanes": True,
-            "time_limit": None,  # [s] route timeout; None: derived from the route length
+            "time_limit": None,  # [s] a fixed route timeout; None: Bench2Drive's (spec R2)
         })
         return cfg
 
@@ -118,10 +121,9 @@ class EtaEnv(AbstractEnv):
     def _create_vehicles(self) -> None:
         w = self.world
         self.controlled_vehicles = [w.ego]
-        limit = self.config["time_limit"]
-        if limit is None:
-            limit = ROUTE_TIMEOUT_BASE + w.route.length / ROUTE_MIN_AVG_SPEED
-        self.monitor = EventMonitor(w, limit)
+        self.physics = Physics(w)
+        self.monitor = EventMonitor(w, self.physics, self.config["time_limit"],
+                                    has_scenario_timeout(self.route_spec.type))
         self._trace = {k: [] for k in TRACE_FIELDS}
         self._prev_vel = w.ego.velocity.copy()
         self._prev_yaw = float(w.ego.heading)
@@ -158,12 +160,14 @@ class EtaEnv(AbstractEnv):
         a = np.clip(np.nan_to_num(np.asarray(action, dtype=float).reshape(2)), -1.0, 1.0)
         w = self.world
         w.pre_step()
+        self.physics.before()
         self.action_type.act(a)
         self.road.act()
         self.road.step(DT)
         for v in self.road.vehicles:
             v.speed = max(v.speed, 0.0)
         w.post_step()
+        self.physics.resolve()  # solid bodies, after the kinematic step (and the walkers')
         self.steps += 1
         self.time = w.time
         self.termination = self.monitor.update()

@@ -5,14 +5,17 @@ import numpy as np
 
 from eta_bench.record import DT, Event, EventKind, Termination
 from eta_bench.sim import actors as ac
+from eta_bench.sim.physics import Physics
 from eta_bench.sim.world import World
 
 # Rule constants (scoring.md).
 COLLISION_SAME_ACTOR_S = 5.0  # [s] the same actor within this time counts once
 COLLISION_SAME_PLACE_M = 5.0  # [m] a collision this close to the previous one counts once
 STANDSTILL = 0.1  # [m/s] below this the ego is standing (collisions are not its fault)
-BLOCKED_S = 60.0  # [s]
-TICK_CAP = 4000  # [ticks] at 20 Hz
+BLOCKED_S = 60.0  # [s] ActorBlockedTest (spec R4), off while a ScenarioTimeout runs
+TICK_CAP = 4000  # [ticks] at 20 Hz; the route ends as Failed - TickRuntime after this many (R3)
+ROUTE_TIMEOUT_MIN = 300.0  # [s] route timeout (R2): this, plus for every metre advanced ...
+ROUTE_TIMEOUT_SPEED_SHARE = 0.10  # ... 1 / (this share of the lane's speed limit) seconds
 DEVIATION_M = 30.0  # [m] hard route deviation
 DEVIATION_SOFT_M = 15.0  # [m]
 DEVIATION_SOFT_SHARE = 0.30  # share of the route driven beyond the soft distance
@@ -37,10 +40,18 @@ def collision_kind(kind: str) -> EventKind:
 
 
 class EventMonitor:
-    """Watches the ego each tick; yields typed events and, eventually, a termination."""
+    """Watches the ego each tick; yields typed events and, eventually, a termination.
 
-    def __init__(self, world: World, time_limit: float | None = None):
+    `physics` gives the ego's contacts of each tick. `time_limit`: a fixed route timeout [s];
+    None: Bench2Drive's (R2), 300 s plus the time the route advanced so far allows at 10 % of
+    the speed limit. `scenario_timeout`: the route's type has a ScenarioTimeout (R11), which
+    then runs while the ego's progress is inside `world.scenario_zone`.
+    """
+
+    def __init__(self, world: World, physics: Physics, time_limit: float | None = None,
+                 scenario_timeout: bool = False):
         self.w = world
+        self.physics = physics
         self.events: list[Event] = []
         self.progress_idx = 0
         self.last_collision: dict[int, float] = {}  # actor id -> time
@@ -54,7 +65,9 @@ class EventMonitor:
         self.ev_done: set[int] = set()
         self.zone_t = 0.0
         self.zone_done = False
-        self.time_limit = time_limit
+        self.fixed_limit = time_limit is not None
+        self.time_limit = float(time_limit) if self.fixed_limit else ROUTE_TIMEOUT_MIN  # [s]
+        self.has_scenario_timeout = scenario_timeout
         self.termination: Termination | None = None
         self.off_route = False
         self._rear_s: dict[tuple[int, int], float] = {}
@@ -93,12 +106,13 @@ class EventMonitor:
         if rc > REACHED_RC and np.linalg.norm(ego.position - w.route.points[-1]) < REACHED_DIST:
             self.progress_idx = len(w.route.s) - 1
             return self._end(Termination.REACHED)
-        # Blocked.
-        self.standstill_t = self.standstill_t + DT if ego.speed < STANDSTILL else 0.0
+        # Blocked: off (its timer held at 0) while a ScenarioTimeout runs.
+        moving = ego.speed >= STANDSTILL or self.scenario_timeout_running
+        self.standstill_t = 0.0 if moving else self.standstill_t + DT
         if self.standstill_t > BLOCKED_S:
             self._emit(EventKind.BLOCKED, f"Agent got blocked at {self._xy()}")
             return self._end(Termination.BLOCKED)
-        if self.time_limit is not None and w.time >= self.time_limit:
+        if w.time >= self.time_limit:
             self._emit(EventKind.ROUTE_TIMEOUT, "Route timeout.")
             return self._end(Termination.ROUTE_TIMEOUT)
         if w.tick >= TICK_CAP:
@@ -113,13 +127,26 @@ class EventMonitor:
         p = self.w.ego.position
         return f"(x={p[0]:.1f}, y={p[1]:.1f}, z=0.0)"
 
+    @property
+    def scenario_timeout_running(self) -> bool:
+        """The route's ScenarioTimeout runs: its type has one, it has not fired, and the ego is
+        between the scenario's trigger and its end (`world.scenario_zone`)."""
+        z = self.w.scenario_zone
+        return (self.has_scenario_timeout and z is not None and not self.zone_done
+                and z[0] <= self.progress < z[1])
+
     def _route_progress(self) -> None:
-        r, p = self.w.route, self.w.ego.position
+        r, ego = self.w.route, self.w.ego
+        p = ego.position
         i = self.progress_idx
         # A route point is passed once the ego is beyond it; look at most 2 points ahead.
         for j in (i + 1, i + 2):
             if j < len(r.s) and np.dot(p - r.points[j], r.forward[j]) > 0:
                 self.progress_idx = j
+        if not self.fixed_limit and self.progress_idx > i:
+            limit = getattr(ego.lane, "speed_limit", None) or 13.9  # [m/s]
+            advanced = float(r.s[self.progress_idx] - r.s[i])
+            self.time_limit += advanced / (ROUTE_TIMEOUT_SPEED_SHARE * limit)
         self.w.ego_progress = self.progress
 
     def _route_distance(self) -> float:
@@ -128,20 +155,16 @@ class EventMonitor:
         return float(np.min(np.linalg.norm(r.points[i0:i1] - p, axis=1)))
 
     def _collisions(self) -> None:
+        """The ego's contacts of this tick (from the physics), by CollisionTest's rules (R5)."""
         w, ego = self.w, self.w.ego
-        poly = ac.box_polygon(ego.position, ego.heading, ego.LENGTH, ego.WIDTH)
-        for a in w.actors():
-            reach = (ego.LENGTH + a.LENGTH + ego.WIDTH + a.WIDTH) / 2
-            if abs(a.position[0] - ego.position[0]) > reach or abs(a.position[1] - ego.position[1]) > reach:
-                continue
-            if not ac.boxes_overlap(poly, ac.box_polygon(a.position, a.heading, a.LENGTH, a.WIDTH)):
-                continue
+        for c in self.physics.contacts:
+            a = c.actor
             aid = a.actor_id
             last = self.last_collision.get(aid)
             self.last_collision[aid] = w.time
             if last is not None and w.time - last < COLLISION_SAME_ACTOR_S:
                 continue
-            if ego.speed < STANDSTILL:
+            if c.ego_speed < STANDSTILL:
                 continue  # hit while standing: not the ego's fault
             if (self.last_collision_pos is not None and
                     np.linalg.norm(ego.position - self.last_collision_pos) < COLLISION_SAME_PLACE_M):
@@ -231,10 +254,7 @@ class EventMonitor:
                                f"Agent failed to yield to an emergency vehicle at {self._xy()}", ev)
 
     def _scenario_zone(self) -> None:
-        z = self.w.scenario_zone
-        if z is None or self.zone_done:
-            return
-        if z[0] <= self.progress < z[1]:
+        if self.scenario_timeout_running:
             self.zone_t += DT
             if self.zone_t > self.w.scenario_timeout:
                 self.zone_done = True

@@ -214,8 +214,10 @@ class World:
         self.triggers: list[Trigger] = []
         self.emergency: list[ac.EmergencyVehicle] = []
         self.two_ways = False  # oncoming lanes count as route lanes (TwoWays scenarios)
-        self.scenario_zone: tuple[float, float] | None = None  # [m] route progress interval
-        self.scenario_timeout = 60.0  # [s]
+        # [m] route progress from the scenario's trigger to its end: where its ScenarioTimeout
+        # runs, if its type has one (metrics.tables.SCENARIO_TIMEOUT_TYPES)
+        self.scenario_zone: tuple[float, float] | None = None
+        self.scenario_timeout = 240.0  # [s] ScenarioTimeout (spec R11)
         self.junction_s: float | None = None  # [m] route progress of the first junction
         self.time = 0.0
         self.tick = 0
