@@ -106,6 +106,9 @@ class TrafficCar(IDMVehicle):
                     np.clip(min(self.action["acceleration"], acc), -self.ACC_MAX, self.ACC_MAX))
 
     def step(self, dt: float) -> None:
+        if self.hand_brake:
+            self.speed = 0.0
+            return
         super().step(dt)
         self.speed = max(self.speed, 0.0)
 
