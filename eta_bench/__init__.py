@@ -1,3 +1,9 @@
 """eta-bench: the Bench2Drive closed-loop protocol on highway-env."""
 
 __version__ = "0.1.0"
+
+# The world's version: what the simulated world does (bodies, rules, timing, traffic). Scores
+# of different world versions are not comparable; every record carries the version it was
+# driven in, and records without one were driven in world 1 (ghost ego, 60 s timeouts).
+# 2: solid bodies, Bench2Drive's end rules.
+world_version = 2

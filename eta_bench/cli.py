@@ -114,7 +114,8 @@ def cmd_leaderboard(a) -> int:
             raise UsageError(f"results not found: {p}")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        rows = load_rows(a.results, n_routes=a.n_routes, comfort_mode=a.comfort)
+        rows = load_rows(a.results, n_routes=a.n_routes, comfort_mode=a.comfort,
+                         mixed_versions=a.mixed_versions)
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
     if not rows:
@@ -292,6 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--plot", help="PNG of DS against latency")
     lb.add_argument("--n-routes", type=int, help="suite size for files that do not say it")
     lb.add_argument("--comfort", choices=("b2d", "physical"), default="b2d")
+    lb.add_argument("--mixed-versions", action="store_true",
+                    help="allow rows of different world versions in one table, each marked")
     lb.set_defaults(fn=cmd_leaderboard)
 
     c = sub.add_parser("check", help="regression check of DS and ability scores against a baseline")

@@ -18,7 +18,8 @@ from eta_bench.metrics.suite import (
     SuiteScore, aggregate_seeds, parse_route_id, record_route, record_scenario_type,
     suite_scores,
 )
-from eta_bench.results import METRIC_INFO_NAME, ResultsError, load_results
+from eta_bench.results import (METRIC_INFO_NAME, ResultsError, load_results,
+                               record_world_version)
 
 B2D_SUITE = "bench2drive220"  # suite name given to Bench2Drive's own result files
 # File names that say nothing about the agent: such a file is named after its folder.
@@ -34,6 +35,7 @@ class RunGroup:
     suite: str
     n_routes: int
     source: str  # "eta_bench" (our files) or "bench2drive" (Bench2Drive's own files)
+    world_version: int | None = None  # ours: the world the records were driven in; CARLA: None
     seeds: dict = field(default_factory=dict)  # seed label -> {route id: record}
     # seed label -> {route id: {"b2d": 0..1, "physical": 0..1}}, rescored from metric_info.json
     comfort: dict = field(default_factory=dict)
@@ -114,7 +116,7 @@ def load_groups(paths, n_routes: int | None = None, agents: Mapping[str, str] | 
             # The suite's route count; a file that lacks it is scored on its own routes.
             n = int(n_routes or meta.get("n_routes") or 0) or len({record_route(r)
                                                                    for r in records})
-            by_seed: dict[tuple[str, str], list] = {}
+            by_seed: dict[tuple[str, str, int | None], list] = {}
             for r in records:
                 eta = r.get("eta_bench") or {}
                 agent = str(eta.get("agent") or meta.get("agent") or path.stem)
@@ -126,9 +128,10 @@ def load_groups(paths, n_routes: int | None = None, agents: Mapping[str, str] | 
                 # seeds; the env seed itself differs per route and cannot label a repetition.
                 rep = eta.get("seed_index", parse_route_id(r["route_id"])[1])
                 seed = f"{path}#rep{rep}"
-                by_seed.setdefault((agent, seed), []).append(r)
+                by_seed.setdefault((agent, seed, record_world_version(r)), []).append(r)
             if not records:
-                by_seed[(str(meta.get("agent") or path.stem), "0")] = []
+                by_seed[(str(meta.get("agent") or path.stem), "0",
+                         int(meta.get("world_version", 1)))] = []
         else:
             source = "bench2drive"
             suite = B2D_SUITE
@@ -137,12 +140,12 @@ def load_groups(paths, n_routes: int | None = None, agents: Mapping[str, str] | 
             by_seed = {}
             for r in records:
                 rep = parse_route_id(r["route_id"])[1]
-                by_seed.setdefault((agent, f"{path}#rep{rep}"), []).append(r)
+                by_seed.setdefault((agent, f"{path}#rep{rep}", None), []).append(r)
             if not records:
-                by_seed[(agent, f"{path}#rep0")] = []
+                by_seed[(agent, f"{path}#rep0", None)] = []
         mdir = Path(metric_dir) if metric_dir is not None else path.parent
-        for (agent, seed), recs in by_seed.items():
-            g = groups.setdefault((agent, suite), RunGroup(agent, suite, n, source))
+        for (agent, seed, world), recs in by_seed.items():
+            g = groups.setdefault((agent, suite, world), RunGroup(agent, suite, n, source, world))
             if g.n_routes != n:
                 raise ValueError(f"{path}: {agent} on {suite} has {n} routes here but "
                                  f"{g.n_routes} in {g.files}")
@@ -174,20 +177,38 @@ def _mean_or_none(values):
     return sum(v) / len(v) if v else None
 
 
+class MixedWorldsError(ResultsError):
+    """Rows of different world versions asked for in one table."""
+
+
 def load_rows(paths, n_routes: int | None = None, comfort_mode: str = "b2d",
               agents: Mapping[str, str] | None = None,
-              metric_dir: str | os.PathLike | None = None) -> list[dict]:
-    """Leaderboard rows, one per (agent, suite), mean over seeds with the std beside.
+              metric_dir: str | os.PathLike | None = None,
+              mixed_versions: bool = False) -> list[dict]:
+    """Leaderboard rows, one per (agent, suite, world version), mean over seeds with the std
+    beside.
+
+    Rows of different world versions are not comparable: MixedWorldsError unless
+    `mixed_versions`, and then each row's agent is marked with its world ("expert [world 1]").
+    Bench2Drive's own files (CARLA) have no world version and go with any.
 
     Row: agent, suite, n_routes, seeds (count), seed_ids, driving_score, success_rate,
     efficiency, comfort (all in %, 0..100; efficiency may exceed 100), comfort_mode,
     latency_ms, large_fps (f_large throughput), latency_mode, abilities {Merging, Overtaking, Emergency_Brake, Give_Way,
     Traffic_Signs, mean}, route_completion, infraction_penalty, std {same keys},
-    missing_records (summed over seeds), missing_per_seed, source. Missing records are also
-    warned about: they count as DS 0 and failures.
+    missing_records (summed over seeds), missing_per_seed, source, world_version. Missing
+    records are also warned about: they count as DS 0 and failures.
     """
     rows = []
-    for g in load_groups(paths, n_routes=n_routes, agents=agents, metric_dir=metric_dir):
+    groups = load_groups(paths, n_routes=n_routes, agents=agents, metric_dir=metric_dir)
+    worlds = sorted({g.world_version for g in groups if g.world_version is not None})
+    if len(worlds) > 1 and not mixed_versions:
+        which = "; ".join(f"world {v}: " + ", ".join(sorted({g.agent for g in groups
+                                                            if g.world_version == v}))
+                          for v in worlds)
+        raise MixedWorldsError(f"results of different world versions in one table ({which}); "
+                               "pass --mixed-versions to show them side by side, each marked")
+    for g in groups:
         scores = group_scores(g, comfort_mode)
         agg = aggregate_seeds(list(scores.values()))
         missing = [s.n_missing for s in scores.values()]
@@ -199,7 +220,8 @@ def load_rows(paths, n_routes: int | None = None, comfort_mode: str = "b2d",
                 stacklevel=2)
         modes = {s.latency_mode for s in scores.values() if s.latency_mode}
         rows.append({
-            "agent": g.agent,
+            "agent": f"{g.agent} [world {g.world_version}]"
+                     if len(worlds) > 1 and g.world_version is not None else g.agent,
             "suite": g.suite,
             "n_routes": g.n_routes,
             "seeds": len(scores),
@@ -228,6 +250,7 @@ def load_rows(paths, n_routes: int | None = None, comfort_mode: str = "b2d",
             "missing_records": sum(missing),
             "missing_per_seed": missing,
             "source": g.source,
+            "world_version": g.world_version,
         })
     return rows
 

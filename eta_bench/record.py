@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+import eta_bench
+
 TICK_HZ = 20  # [Hz] simulation rate, as CARLA in Bench2Drive
 DT = 1.0 / TICK_HZ  # [s]
 
@@ -101,6 +103,7 @@ class EpisodeLog:
     duration_system: float = 0.0  # [s] wall clock
     detail: str = ""  # free text, e.g. an agent's traceback summary
     extra: dict = field(default_factory=dict)  # latency figures and such
+    world_version: int = eta_bench.world_version  # the world it was driven in
 
     @property
     def ticks(self) -> int:
@@ -136,6 +139,7 @@ class EpisodeLog:
             "duration_system": self.duration_system,
             "detail": self.detail,
             "extra": self.extra,
+            "world_version": self.world_version,
         }
 
     @staticmethod
@@ -144,6 +148,7 @@ class EpisodeLog:
         d["termination"] = Termination(d["termination"])
         d["trace"] = {k: np.asarray(v, dtype=np.float64) for k, v in d["trace"].items()}
         d["events"] = tuple(Event.from_dict(e) for e in d["events"])
+        d.setdefault("world_version", 1)  # logs from before the version existed
         return EpisodeLog(**d)
 
     def to_json(self) -> str:

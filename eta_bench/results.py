@@ -142,6 +142,7 @@ def make_record(log: EpisodeLog, seed_index: int = 0, comfort_mode: str = "b2d",
             "seed_index": seed_index,
             "agent": log.agent,
             "version": version or eta_bench.__version__,
+            "world_version": log.world_version,
             "termination": log.termination.value,
             "success": s.success,
             "route_length": float(log.route_length),  # [m] unrounded
@@ -160,6 +161,15 @@ def make_record(log: EpisodeLog, seed_index: int = 0, comfort_mode: str = "b2d",
             "detail": log.detail,
         },
     }
+
+
+def record_world_version(record: Mapping) -> int | None:
+    """The world version a record of ours was driven in (1 where it does not say: those
+    predate the version); None for records of Bench2Drive's own files (CARLA)."""
+    eta = record.get("eta_bench")
+    if not isinstance(eta, Mapping):
+        return None
+    return int(eta.get("world_version", 1))
 
 
 def record_key(record: Mapping) -> tuple[str, int]:
@@ -263,6 +273,7 @@ def new_results(*, suite: str | None = None, n_routes: int = 0, n_seeds: int = 1
         "labels": [],
         "eta_bench": {
             "version": eta_bench.__version__,
+            "world_version": eta_bench.world_version,
             "suite": suite,
             "n_routes": n_routes,
             "n_seeds": n_seeds,
@@ -417,8 +428,13 @@ class ResultsFile:
             if want is not None and have is not None and have != want:
                 _fail(path, f"holds a run with another {key} ({have!r:.80} != {want!r:.80}); "
                             "use another output file to start a new run")
+        have = int(meta.get("world_version", 1))
+        if have != eta_bench.world_version:
+            _fail(path, f"holds a run of world version {have}, this is world version "
+                        f"{eta_bench.world_version}; use another output file to start a new run")
         meta.update(suite=suite, n_routes=n_routes, n_seeds=n_seeds,
-                    comfort_mode=comfort_mode, version=eta_bench.__version__)
+                    comfort_mode=comfort_mode, version=eta_bench.__version__,
+                    world_version=eta_bench.world_version)
         if agent is not None:
             meta["agent"] = agent
         if config is not None:

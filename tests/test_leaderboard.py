@@ -202,3 +202,78 @@ def test_two_bench2drive_files_of_one_agent_are_two_seeds(tmp_path):
         assert row["std"]["driving_score"] == 0.0
         # Without names, generic file names take their folder's name: two agents.
         assert sorted(r["agent"] for r in L.load_rows(paths, n_routes=3)) == ["run1", "run2"]
+
+
+def _as_world_1(path):
+    """The file as the world before versions wrote it: no world_version anywhere."""
+    data = json.loads(path.read_text())
+    data["eta_bench"].pop("world_version")
+    for r in data["_checkpoint"]["records"]:
+        r["eta_bench"].pop("world_version")
+    path.write_text(json.dumps(data))
+    return path
+
+
+def test_records_carry_the_world_version_and_old_ones_read_as_1(tmp_path):
+    import eta_bench
+    from eta_bench.results import load_results, record_world_version
+    path = our_file(tmp_path)
+    data = load_results(path)
+    assert data["eta_bench"]["world_version"] == eta_bench.world_version == 2
+    assert {record_world_version(r) for r in data["_checkpoint"]["records"]} == {2}
+    log = make_log("1", "Accident", 0)
+    assert log.world_version == 2
+    assert EpisodeLog.from_dict(log.to_dict()).world_version == 2
+    old = log.to_dict()
+    old.pop("world_version")
+    assert EpisodeLog.from_dict(old).world_version == 1
+    _as_world_1(path)
+    assert {record_world_version(r) for r in load_results(path)["_checkpoint"]["records"]} == {1}
+    (row,) = L.load_rows([path])
+    assert row["world_version"] == 1 and row["agent"] == "eta_async"
+
+
+def test_leaderboard_refuses_mixed_world_versions_unless_asked(tmp_path):
+    (tmp_path / "old").mkdir()
+    (tmp_path / "new").mkdir()
+    old = _as_world_1(our_file(tmp_path / "old"))
+    new = our_file(tmp_path / "new")
+    with pytest.raises(L.MixedWorldsError, match=r"world 1: eta_async; world 2: eta_async"):
+        L.load_rows([old, new])
+    rows = L.load_rows([old, new], mixed_versions=True)
+    assert sorted(r["agent"] for r in rows) == ["eta_async [world 1]", "eta_async [world 2]"]
+    assert sorted(r["world_version"] for r in rows) == [1, 2]
+    # Bench2Drive's own files (CARLA) have no world version and go with either.
+    with pytest.warns(UserWarning, match="missing"):  # 2 routes of 3 in each
+        rows = L.load_rows([new, write_b2d(tmp_path)], n_routes=3)
+    assert {r["agent"] for r in rows} == {"eta_async", "uniad"}
+
+
+def test_cli_leaderboard_refuses_mixed_world_versions_in_one_line(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+    (tmp_path / "old").mkdir()
+    (tmp_path / "new").mkdir()
+    old = _as_world_1(our_file(tmp_path / "old"))
+    new = our_file(tmp_path / "new")
+    root = Path(__file__).resolve().parents[1]
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "eta_bench.cli", "leaderboard", *map(str, args)],
+                              cwd=root, capture_output=True, text=True)
+
+    res = cli(old, new)
+    assert res.returncode == 2
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and "--mixed-versions" in lines[0] and "world 1" in lines[0]
+    res = cli(old, new, "--mixed-versions")
+    assert res.returncode == 0, res.stderr
+    assert "eta_async [world 1]" in res.stdout and "eta_async [world 2]" in res.stdout
+
+
+def test_resuming_a_run_of_another_world_is_refused(tmp_path):
+    from eta_bench.results import ResultsError
+    path = _as_world_1(our_file(tmp_path))
+    with pytest.raises(ResultsError, match="world version 1"):
+        ResultsFile.open(path, suite="dev", n_routes=2, n_seeds=2, agent="eta_async")
