@@ -120,7 +120,10 @@ class Physics:
         for a, x, y, h in near:
             body = self._body(a)
             keep.add(id(a))
-            v = self._place(body, a, x, y, h) if body.body_type == pymunk.Body.DYNAMIC else 0.0
+            if body.body_type == pymunk.Body.DYNAMIC:
+                v = self._place(body, a, x, y, h)
+            else:  # where it is now (a builder may have moved it), at rest
+                v, body.position, body.angle = 0.0, (x, y), h
             rel = math.hypot(ego_v.x - body.velocity.x, ego_v.y - body.velocity.y)
             vmax = max(vmax, rel, v)
         for k in [k for k in self._bodies if k not in keep]:
@@ -180,7 +183,9 @@ class Physics:
     def _body(self, a) -> pymunk.Body:
         got = self._bodies.get(id(a))
         if got is not None:
-            return got[1]
+            if (got[1].body_type == pymunk.Body.KINEMATIC) == is_fixed(a):
+                return got[1]
+            self._drop(id(a))  # its hand brake was set or released
         kind = ac.actor_kind(a)
         if is_fixed(a):
             body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)  # infinite mass, zero velocity
