@@ -47,8 +47,11 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
 
     agent = CruiseAgent()
 
-    def harness() -> float:
+    def harness(physics: bool = True) -> float:
         env = _typical_env(route_type)
+        if not physics:  # the ego a ghost: what the solid bodies cost
+            env.physics.before = lambda: None
+            env.physics.resolve = lambda: []
         t0 = time.perf_counter()
         n = 0
         while n < ticks:
@@ -95,7 +98,11 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
         assert img is not None and img.shape[:2] == (cam.height, cam.width)
         return ms
 
-    h = max(harness() for _ in range(3))
+    # Harness with and without physics taken in turns, so that a change in the machine's
+    # load falls on both alike.
+    runs = [(harness(True), harness(False)) for _ in range(3)]
+    h = max(a for a, _ in runs)
+    g = max(b for _, b in runs)
     r = max(raw() for _ in range(3))
     c = min(camera_ms() for _ in range(3))
     hr = min(highway_render_ms() for _ in range(3))
@@ -107,6 +114,8 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
         "harness_ticks_per_s": round(h, 1),
         "raw_ticks_per_s": round(r, 1),
         "harness_vs_raw": round(h / r, 3),
+        "harness_without_physics_ticks_per_s": round(g, 1),
+        "physics_vs_without": round(h / g, 3),
         "camera_ms": round(c, 3),
         "highway_env_render_ms": round(hr, 3),
         "camera_speedup_vs_highway_env_render": round(hr / c, 2),

@@ -89,7 +89,8 @@ def test_bench_sim_prints_the_figures():
     res = cli("bench", "sim", "--json", "--ticks", "60")
     assert res.returncode == 0, res.stderr
     figs = json.loads(res.stdout)
-    for k in ("harness_ticks_per_s", "raw_ticks_per_s", "camera_ms", "highway_env_render_ms"):
+    for k in ("harness_ticks_per_s", "raw_ticks_per_s", "camera_ms", "highway_env_render_ms",
+              "harness_without_physics_ticks_per_s", "physics_vs_without"):
         assert figs[k] > 0
 
 
