@@ -79,6 +79,7 @@ def test_a_failing_agent_gets_agent_crashed_and_the_run_goes_on(tmp_path, which)
         assert {"raise": "boom", "nan": "non-finite", "range": "out-of-range"}[which] in detail
 
 
+@pytest.mark.slow  # cruise is pinned by the obstacles of these routes until the tick cap
 def test_workers_give_the_same_results_as_serial(tmp_path):
     routes = tuple(r.route_id for r in load_suite("mini").routes[:6])
     a = run(RunConfig(agent="cruise", suite="mini", routes=routes, out=str(tmp_path / "w1"),
