@@ -7,6 +7,8 @@ for the format and buckets.py for the bucket definitions.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import os
 import sys
@@ -20,6 +22,7 @@ from eta_bench import pool
 from eta_bench.data import buckets as bk
 from eta_bench.data import shards as sh
 from eta_bench.record import DT
+from eta_bench.sim import weather as wx
 from eta_bench.sim.camera import CameraConfig, patch_grid, points_to_patch_mask
 from eta_bench.sim.world import RouteSpec
 
@@ -212,7 +215,7 @@ def _assemble(f, poses20, speeds20, steer20, cam, kinds, route, log, term, detai
         "actors_offsets": act_off,
         "lights": np.array(f["lights"], np.int8).reshape(n, n_lights),
     }
-    meta = {"route": route.to_dict(), "agent": log.agent, "termination": term, "detail": detail,
+    meta = {"route": route.to_dict(), "weather_preset": wx.NAMES[route.weather], "agent": log.agent, "termination": term, "detail": detail,
             "route_length": log.route_length, "ticks": int(len(poses20) - 1), "frames": n,
             "actor_kinds": kinds, "plan": f["plan"], "progress": [float(p) for p in f["progress"]]}
     return arrays, meta
@@ -298,6 +301,7 @@ def dataset_info(suite, agent_spec: str, agent_name: str, cam: CameraConfig) -> 
     return {
         "format": sh.FORMAT_VERSION, "suite": suite.name, "suite_path": suite.path,
         "agent": agent_spec, "agent_name": agent_name, "camera": cam.to_dict(),
+        "weather_presets": [dataclasses.asdict(p) for p in wx.PRESETS],  # route weather indexes these
         "patch": PATCH, "mask_grid": [rows, cols], "hz": 20 // FRAME_STRIDE, "frame_stride": FRAME_STRIDE,
         "past_frames": PAST_FRAMES,
         "waypoints": {"n": N_WAYPOINTS, "dt_s": WAYPOINT_DT},
@@ -315,7 +319,7 @@ def dataset_info(suite, agent_spec: str, agent_name: str, cam: CameraConfig) -> 
     }
 
 
-_RESUME_KEYS = ("format", "suite", "agent", "camera", "patch", "frame_stride", "buckets")
+_RESUME_KEYS = ("format", "suite", "agent", "camera", "weather_presets", "patch", "frame_stride", "buckets")
 
 
 def collect(suite: str, out: str, workers: int = 1, resume: bool = False, agent: str = "expert",

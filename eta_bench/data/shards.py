@@ -2,7 +2,7 @@
 
 Layout of a collected folder:
 
-    dataset.json        what was collected: format version, suite, agent, camera config, patch
+    dataset.json        what was collected: format version, suite, agent, camera config, weather presets, patch
                         size, bucket names (the bit order of the manifest's bucket masks),
                         thresholds; written once, checked on --resume
     manifest.jsonl      one line per frame (10 Hz), see MANIFEST_KEYS

@@ -10,11 +10,12 @@ import numpy as np
 
 from eta_bench.scenarios import registry
 from eta_bench.scenarios.registry import ScenarioError
+from eta_bench.sim import weather as wx
 from eta_bench.sim.world import RouteSpec
 
 ROOT = Path(os.environ.get("ETA_BENCH_ROOT", Path(__file__).resolve().parents[2]))
 SUITE_DIR = ROOT / "scenarios"
-N_WEATHERS = 4
+N_WEATHERS = len(wx.PRESETS)  # a route's weather indexes sim.weather.PRESETS
 ROUTE_KEYS = {"route_id", "type", "params", "seed", "town", "weather", "index"}
 
 
@@ -70,16 +71,23 @@ def load_suite(name_or_path: str) -> Suite:
             raise ScenarioError(f"{where}: duplicate route_id")
         seen.add(rid)
         st = registry.get(str(r["type"]), where)
-        for field, typ in (("seed", int), ("weather", int), ("index", int), ("town", str)):
+        for field, typ in (("seed", int), ("index", int), ("town", str)):
             if field in r and not isinstance(r[field], typ):
                 raise ScenarioError(f"{where}: field '{field}' must be {typ.__name__}, got {r[field]!r}")
+        weather = r.get("weather", 0)
+        if isinstance(weather, bool) or not isinstance(weather, (int, str)):
+            raise ScenarioError(f"{where}: field 'weather' must be a preset index or name, got {weather!r}")
+        try:
+            weather = wx.index_of(weather)
+        except ValueError as exc:
+            raise ScenarioError(f"{where}: field 'weather': {exc}") from exc
         params = r.get("params", {})
         if not isinstance(params, dict):
             raise ScenarioError(f"{where}: field 'params' must be a table")
         st.resolve(params, where)  # raises on an unknown or out-of-range parameter
         routes.append(RouteSpec(route_id=rid, type=st.name, params=dict(params),
                                 seed=int(r.get("seed", 0)), town=str(r.get("town", st.towns[0])),
-                                weather=int(r.get("weather", 0)), index=int(r.get("index", 0))))
+                                weather=weather, index=int(r.get("index", 0))))
     return Suite(str(data.get("name", path.stem)), str(data.get("description", "")), tuple(routes),
                  str(path))
 
@@ -103,7 +111,7 @@ def dumps_suite(name: str, description: str, routes: list[RouteSpec]) -> str:
     for r in routes:
         lines += ["[[route]]", f"route_id = {_toml_value(r.route_id)}", f"type = {_toml_value(r.type)}",
                   f"index = {r.index}", f"seed = {r.seed}", f"town = {_toml_value(r.town)}",
-                  f"weather = {r.weather}"]
+                  f"weather = {r.weather}  # {wx.NAMES[r.weather]}"]
         if r.params:
             lines.append("params = { " + ", ".join(
                 f"{k} = {_toml_value(v)}" for k, v in sorted(r.params.items())) + " }")

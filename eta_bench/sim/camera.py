@@ -46,7 +46,9 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from eta_bench.sim import appearance as ap
 from eta_bench.sim import scene as sc
+from eta_bench.sim import weather as wx
 
 NEAR_PLANE = 0.5  # [m] camera-frame depth below which geometry is clipped away
 SHIFT = 4  # fractional bits of the fixed-point coordinates handed to OpenCV
@@ -84,6 +86,10 @@ class CameraConfig:
     mount_height: float = 1.6  # [m] above the ground
     pitch_deg: float = 4.0  # [deg] tilt of the optical axis, down positive
     max_range: float = 80.0  # [m] objects and ground farther than this from the camera are not drawn
+    noise: float = 2.0  # [DN] standard deviation of the sensor noise (0: none), seeded per frame
+    exposure_jitter: float = 0.06  # relative exposure change between frames, up to +-this (0: none)
+    motion_blur: float = 0.0  # zoom blur per m/s of ego speed [% of the frame size] (0: off)
+    scenery_range: float = 55.0  # [m] scenery (buildings, trees, poles) farther than this is not drawn
 
     def __post_init__(self) -> None:
         for name in ("width", "height"):
@@ -100,6 +106,10 @@ class CameraConfig:
             raise ValueError(f"CameraConfig.pitch_deg must be in (-89, 89), got {self.pitch_deg!r}")
         if not self.max_range > NEAR_PLANE:
             raise ValueError(f"CameraConfig.max_range must exceed {NEAR_PLANE} m, got {self.max_range!r}")
+        for name, hi in (("noise", 20.0), ("exposure_jitter", 0.5), ("motion_blur", 5.0), ("scenery_range", 1e4)):
+            v = getattr(self, name)
+            if not 0.0 <= v <= hi:
+                raise ValueError(f"CameraConfig.{name} must be in [0, {hi}], got {v!r}")
 
     @property
     def focal_px(self) -> float:
@@ -445,6 +455,7 @@ class _GroundCache(NamedTuple):
     bb_min: np.ndarray  # (P, 2) bbox corners
     bb_max: np.ndarray
     reach: np.ndarray  # (P, 5) culling thresholds against Camera._planes: radius, minus the near plane
+    lit: list | None = None  # per exposure level, the lit colour of each batch
 
 
 def _draw_batches(order: list, bbox: np.ndarray, colors: list, layers: np.ndarray) -> list:
@@ -511,18 +522,66 @@ def _build_ground_cache(ground: list[sc.GroundPolygon]) -> _GroundCache:
     )
 
 
+_EXPOSURE_STEPS = (-1.0, -0.5, 0.0, 0.5, 1.0)  # frame exposure levels, in units of exposure_jitter
+_BLINK = 0.7  # [s] indicator period (on for the first half)
+_FLASH = 0.5  # [s] light-bar period: A lit in the first half, B in the second
+GLOW_MIN_RADIUS_PX = 1.2  # [px] a lit vehicle lamp is drawn at least this big
+LOD_PX = 0.8  # [px] solids whose diagonal projects smaller than this are not drawn
+DECAL_LOD_PX = 1.5  # [px] plain decals spanning less than this are not drawn (lamps always are)
+_FACE_NZ = np.array([0.0, 0.0, 0.0, 0.0, 1.0, -1.0])  # vertical component of each face's normal
+_ROLE_EMISSIVE = {ap.TAIL: "brake", ap.HEAD: "head", ap.IND_LEFT: "indicator", ap.IND_RIGHT: "indicator",
+                  ap.BAR_A: "bar_a", ap.BAR_B: "bar_b", ap.WINDOW_LIT: "window", ap.LAMP: "lamp"}
+_FACE0 = _FACES[:, 0]
+_FACE1 = _FACES[:, 1]
+_FACE3 = _FACES[:, 3]
+
+
+def _mix32(*vals: int) -> int:
+    """A 32-bit hash of a few integers (frame noise and exposure draws, without a Generator)."""
+    h = 0x9E3779B9
+    for v in vals:
+        h ^= (int(v) & 0xFFFFFFFF) + 0x9E3779B9 + ((h << 6) & 0xFFFFFFFF) + (h >> 2)
+        h = (h * 0x85EBCA6B) & 0xFFFFFFFF
+        h ^= h >> 13
+    return h
+
+
+class _Style(NamedTuple):
+    """Everything a weather preset fixes for one camera, computed once per preset."""
+
+    preset: wx.WeatherPreset
+    sun_dir: np.ndarray  # (3,) unit vector towards the sun (world)
+    ambient: float
+    sun: float
+    tint: np.ndarray  # (3,)
+    gains: np.ndarray  # (levels,) exposure gain of each level
+    skies: list  # per level: (hv, n_pan + W, 3) uint8 sky panorama, wrapped
+    n_pan: int  # panorama columns per 360 degrees
+    fog_rgb: np.ndarray  # (3,)
+    fog_max: float
+    visibility: float  # [m]
+    fog_bands: list  # [(row0, row1, alpha)] ground rows blended towards the fog colour
+    fog_img: np.ndarray  # (H, W, 3) uint8 the fog colour
+    rain: np.ndarray | None  # (2H, W, 3) uint8 streaks added to the frame
+    beam: tuple | None  # (row0, (rows, W, 3) uint8) the ego's headlight light, added at night
+    noise: np.ndarray  # (H + 16, W + 16, 3) uint8 sensor noise texture, added
+    noise_mean: float
+    glare_rgb: np.ndarray  # (3,) veil added when looking into a low sun, at full strength
+    grass: list  # per level: the colour of ground that no polygon covers
+
+
 class Camera:
     """Renders a `Scene` as the front camera of an ego vehicle sees it (RGB uint8, H x W x 3)."""
 
     def __init__(self, cfg: CameraConfig | None = None):
         self.cfg = cfg = cfg or CameraConfig()
-        self._ground: _GroundCache | None = None
+        self._ground_src: tuple | None = None
+        self._ground: dict = {}  # preset name -> _GroundCache of the current ground
         self._clip_index: dict = {}  # straddling-polygon mask -> gather indices (per ground cache)
-        # Sky above the horizon, grass below: rows whose centre lies above the horizon are sky.
-        self._background = np.empty((cfg.height, cfg.width, 3), dtype=np.uint8)
-        hv = int(np.clip(math.ceil(cfg.horizon_v - 0.5), 0, cfg.height))
-        self._background[:hv] = sc.COLOR_SKY
-        self._background[hv:] = sc.COLOR_GRASS
+        self._styles: dict = {}
+        self._looks: dict = {}  # tuple of looks -> packed parts and decals
+        self._ground_list: tuple | None = None
+        self._hv = int(np.clip(math.ceil(cfg.horizon_v - 0.5), 0, cfg.height))
         self._f = f = cfg.focal_px
         # _pixels computes the fixed point (u - 0.5) * 2^SHIFT as x * _f16 / z + _c16.
         self._f16 = f * _SCALE
@@ -543,29 +602,199 @@ class Camera:
         )
         self._max_range2 = cfg.max_range**2
 
-    def _ground_cache(self, ground: list[sc.GroundPolygon]) -> _GroundCache:
+    # Weather -----------------------------------------------------------------------------------
+
+    def style(self, weather: wx.WeatherPreset) -> _Style:
+        st = self._styles.get(weather.name)
+        if st is None:
+            st = self._styles[weather.name] = self._make_style(weather)
+        return st
+
+    def _ground_depth(self, v: np.ndarray) -> np.ndarray:
+        """[m] distance along the ground to where the ray through image row v (continuous) meets it."""
+        cfg = self.cfg
+        below = np.arctan((v - cfg.height / 2.0) / self._f) + math.radians(cfg.pitch_deg)
+        with np.errstate(divide="ignore"):
+            return np.where(below > 1e-4, cfg.mount_height / np.tan(np.maximum(below, 1e-4)), np.inf)
+
+    def _make_style(self, p: wx.WeatherPreset) -> _Style:
+        cfg = self.cfg
+        h, w, hv = cfg.height, cfg.width, self._hv
+        alt, az = math.radians(max(p.sun_altitude, 5.0)), math.radians(p.sun_azimuth)
+        sun_dir = np.array([math.cos(alt) * math.cos(az), math.cos(alt) * math.sin(az), math.sin(alt)])
+        tint = np.array(p.tint)
+        gains = np.array([1.0 + cfg.exposure_jitter * k for k in _EXPOSURE_STEPS])
+        rng = np.random.default_rng([17, wx.NAMES.index(p.name) if p.name in wx.NAMES else 99])
+        # Sky panorama: a gradient from the horizon up, clouds, the sun and its glow.
+        n_pan = max(int(round(w * 360.0 / cfg.fov_deg)), w)
+        top, hor = (np.array(c, float) for c in p.sky)
+        rows = (np.arange(hv) + 0.5)
+        elev = np.degrees(np.arctan((h / 2.0 - rows) / self._f)) - cfg.pitch_deg  # [deg] above horizontal
+        t = np.clip(elev / 40.0, 0.0, 1.0)[:, None, None] ** 0.7
+        sky = (hor * (1 - t) + top * t) * np.ones((hv, n_pan, 1))
+        if p.cloudiness > 0:
+            small = rng.random((max(hv // 6, 2), n_pan // 12))
+            cl = cv2.resize(small, (n_pan, hv), interpolation=cv2.INTER_CUBIC)
+            cl = np.clip((cl - (1.0 - p.cloudiness / 100.0) * 0.7) * 2.0, 0.0, 1.0)[..., None]
+            cloud = np.array((236, 236, 238) if not p.night else (24, 26, 34), float)
+            if p.precipitation >= 50:
+                cloud = cloud * 0.62
+            sky = sky * (1 - cl * 0.8) + cloud * cl * 0.8
+        if not p.night:
+            col = (np.arange(n_pan) + 0.5) / n_pan * 2 * math.pi
+            d_az = (col - az + math.pi) % (2 * math.pi) - math.pi
+            d_el = np.radians(elev)[:, None] - math.radians(p.sun_altitude)
+            ang = np.hypot(d_az[None, :] * math.cos(math.radians(p.sun_altitude)), d_el)
+            clear = 1.0 - p.cloudiness / 100.0
+            glow = (np.exp(-ang / 0.25) * 0.6 * clear + (ang < 0.02) * 1.0 * clear)[..., None]
+            sky = sky + glow * np.array((255, 236, 200))
+        else:
+            stars = rng.random((hv, n_pan)) < 0.004 * (1 - p.cloudiness / 100.0)
+            sky[stars] = (170, 170, 180)
+        fog_rgb = np.array(p.fog_rgb, float)
+        fog_max = min(1.0, 0.35 + p.fog_density / 100.0 + p.precipitation / 250.0)
+        vis = p.visibility
+        sky_fog = fog_max * (1.0 - math.exp(-300.0 / vis))
+        sky = sky * (1 - sky_fog) + fog_rgb * sky_fog
+        skies = []
+        for g in gains:
+            s8 = np.clip(np.rint(sky * g), 0, 255).astype(np.uint8)
+            skies.append(np.ascontiguousarray(np.concatenate([s8, s8[:, :w]], axis=1)))
+        # Fog on the ground: bands of rows of about one alpha, by the distance each row sees.
+        d = self._ground_depth(np.arange(hv, h) + 0.5)
+        alpha = fog_max * (1.0 - np.exp(-d / vis))
+        bands, r0 = [], None
+        q = np.round(alpha / 0.08) * 0.08
+        for i, a in enumerate(q.tolist()):
+            if r0 is not None and a != cur:
+                bands.append((hv + r0, hv + i, cur))
+                r0 = None
+            if r0 is None and a >= 0.04:
+                r0, cur = i, a
+        if r0 is not None:
+            bands.append((hv + r0, h, cur))
+        fog_img = np.empty((h, w, 3), np.uint8)
+        fog_img[:] = np.clip(fog_rgb, 0, 255).astype(np.uint8)
+        rain = None
+        if p.precipitation > 0:
+            rain = np.zeros((2 * h, w, 3), np.uint8)
+            n = int(p.precipitation * w * h / 12000)
+            xs, ys = rng.uniform(0, w, n), rng.uniform(0, 2 * h, n)
+            ln = rng.uniform(4, 10, n)
+            lvl = int(16 + 0.3 * p.precipitation) if not p.night else 14
+            for x, y, l in zip(xs, ys, ln):
+                cv2.line(rain, (int(x), int(y)), (int(x - 0.25 * l), int(y + l)), (lvl, lvl, lvl + 4), 1, cv2.LINE_AA)
+            rain = np.concatenate([rain[:h], rain[:h]], axis=0)
+        beam = None
+        if p.night:
+            # The ego's low beams light the road ahead: light added in a fan 3 to 40 m ahead.
+            rows_v = np.arange(hv, h) + 0.5
+            d = self._ground_depth(rows_v)
+            u = (np.arange(w) + 0.5 - w / 2.0) / self._f  # lateral / depth
+            lat = np.abs(u[None, :] * np.minimum(d, 200.0)[:, None])  # [m] off the axis at that row
+            fan = np.clip(1.0 - lat / (2.0 + 0.25 * np.minimum(d, 60)[:, None]), 0.0, 1.0)
+            fall = np.clip((d - 2.0) / 3.0, 0.0, 1.0) * np.exp(-np.maximum(d - 8.0, 0.0) / 18.0)
+            light = 80.0 * fan * fall[:, None]
+            beam = (hv, np.clip(np.rint(light[..., None] * np.array([1.0, 0.98, 0.9])), 0, 255).astype(np.uint8))
+        sig = cfg.noise
+        noise = np.clip(np.rint(rng.normal(2.0 * sig, sig, (h + 16, w + 16, 3))), 0, 255).astype(np.uint8) \
+            if sig > 0 else np.zeros((h + 16, w + 16, 3), np.uint8)
+        glare_rgb = np.array((120.0, 90.0, 60.0)) * p.glare
+        ground_light = (p.ambient + p.sun * sun_dir[2]) * tint
+        grass = [np.full((h - hv, w, 3), np.clip(np.rint(np.array(sc.COLOR_GRASS) * ground_light * g), 0, 255),
+                         np.uint8) for g in gains]
+        return _Style(p, sun_dir, p.ambient, p.sun, tint, gains, skies, n_pan, fog_rgb, fog_max, vis,
+                      bands, fog_img, rain, beam, noise, 2.0 * sig if sig > 0 else 0.0, glare_rgb, grass)
+
+    def _light(self, st: _Style, normals_z: np.ndarray, horiz: np.ndarray) -> np.ndarray:
+        """Light factors (..., 3) for faces with a horizontal normal component `horiz` . sun and
+        vertical normal z."""
+        lam = np.maximum(horiz + normals_z * st.sun_dir[2], 0.0)
+        return (st.ambient + st.sun * lam)[..., None] * st.tint
+
+    # Ground ------------------------------------------------------------------------------------
+
+    def _ground_cache(self, ground: list[sc.GroundPolygon], st: _Style) -> _GroundCache:
         # The ground is built once per route; re-pack only when the polygon objects change.
         # (Mutating a polygon's points array in place is not detected.)
-        gc = self._ground
-        if gc is None or len(gc.polys) != len(ground) or not all(map(operator.is_, gc.polys, ground)):
-            gc = self._ground = _build_ground_cache(ground)
+        src = self._ground_src
+        if src is None or len(src) != len(ground) or not all(map(operator.is_, src, ground)):
+            self._ground_src = tuple(ground)
+            self._ground = {}
+            self._clip_index = {}
+        gc = self._ground.get(st.preset.name)
+        if gc is None:
+            p = st.preset
+            keep = [g for g in ground if not g.when or (g.when == "wet" and p.wet) or (g.when == "night" and p.night)]
+            gc = _build_ground_cache(keep)
+            gain = self._light(st, np.array(1.0), np.array(0.0))
+            # A wet road is darker, its lines a little less bright.
+            wet = {sc.LAYER_ROAD: 0.72, sc.LAYER_SHOULDER: 0.8, sc.LAYER_MARKING: 0.9} if p.wet else {}
+            lit = [[tuple(int(v) for v in np.clip(np.rint(np.array(c) * gain * g * wet.get(int(gc.layers[m[0]]), 1.0)), 0, 255))
+                    for c, m in gc.batches] for g in st.gains]
+            gc = gc._replace(lit=lit)
+            self._ground[p.name] = gc
             self._clip_index = {}
         return gc
 
+    def _combined_ground(self, scene: sc.Scene) -> list:
+        """scene.ground then the scenery's ground, one list kept while neither changes."""
+        extra = scene.scenery.ground if scene.scenery is not None else []
+        key = (id(scene.ground), len(scene.ground), id(extra), len(extra))
+        if self._ground_list is None or self._ground_list[0] != key:
+            self._ground_list = (key, list(scene.ground) + list(extra))
+        return self._ground_list[1]
+
     def render(
-        self, scene: sc.Scene, ego_x: float, ego_y: float, ego_yaw: float, ego_box_id: int | None = None
+        self, scene: sc.Scene, ego_x: float, ego_y: float, ego_yaw: float, ego_box_id: int | None = None,
+        weather: wx.WeatherPreset | None = None,
     ) -> np.ndarray:
-        """Image of the scene from the camera of an ego at (ego_x, ego_y) [m], heading ego_yaw [rad].
+        """Image of the scene from the camera of an ego at (ego_x, ego_y) [m], heading ego_yaw [rad],
+        in a weather preset (default ClearNoon).
 
         ego_box_id: index (>= 0) in scene.boxes of the ego's own box, which is not drawn. Any box that
         contains the camera is skipped as well (the camera would be inside it).
         """
-        pose = camera_pose(self.cfg, ego_x, ego_y, ego_yaw)
-        img = self._background.copy()
-        if scene.ground:
-            self._draw_ground(img, pose, scene.ground)
-        if scene.boxes or scene.lights or scene.signs:
-            self._draw_objects(img, pose, scene, ego_box_id)
+        cfg = self.cfg
+        st = self.style(weather or wx.PRESETS[0])
+        pose = camera_pose(cfg, ego_x, ego_y, ego_yaw)
+        h32 = _mix32(scene.seed, scene.tick, 0x51)
+        level = h32 % len(st.gains) if cfg.exposure_jitter > 0 else len(st.gains) // 2
+        img = np.empty((cfg.height, cfg.width, 3), np.uint8)
+        hv = self._hv
+        if hv:
+            c0 = int(((ego_yaw - math.radians(cfg.fov_deg) / 2) / (2 * math.pi)) % 1.0 * st.n_pan) % st.n_pan
+            img[:hv] = st.skies[level][:, c0 : c0 + cfg.width]
+        if hv < cfg.height:
+            img[hv:] = st.grass[level]
+        ground = self._combined_ground(scene)
+        if ground:
+            self._draw_ground(img, pose, self._ground_cache(ground, st), level)
+        for r0, r1, a in st.fog_bands:
+            cv2.addWeighted(img[r0:r1], 1.0 - a, st.fog_img[r0:r1], a, 0.0, dst=img[r0:r1])
+        if st.beam is not None:
+            r0, add = st.beam
+            cv2.add(img[r0:], add, dst=img[r0:])
+        if scene.boxes or scene.lights or scene.signs or scene.scenery is not None:
+            self._draw_objects(img, pose, scene, ego_box_id, st, st.gains[level])
+        if st.rain is not None:
+            off = (scene.tick * 23) % cfg.height
+            cv2.add(img, st.rain[off : off + cfg.height], dst=img)
+        if st.preset.glare > 0:
+            facing = math.cos(ego_yaw - math.radians(st.preset.sun_azimuth))
+            if facing > 0.5:
+                k = ((facing - 0.5) / 0.5) ** 2
+                cv2.add(img, tuple(float(v) for v in st.glare_rgb * k) + (0.0,), dst=img)
+        if st.noise_mean > 0:
+            dy, dx = (h32 >> 8) % 16, (h32 >> 16) % 16
+            cv2.add(img, st.noise[dy : dy + cfg.height, dx : dx + cfg.width], dst=img)
+            cv2.subtract(img, (st.noise_mean,) * 3 + (0.0,), dst=img)
+        if cfg.motion_blur > 0 and scene.ego_speed > 0.5:
+            z = 1.0 + cfg.motion_blur * scene.ego_speed / 100.0
+            cx, cy = cfg.width / 2.0, cfg.horizon_v
+            m = np.array([[z, 0.0, cx * (1 - z)], [0.0, z, cy * (1 - z)]])
+            zoom = cv2.warpAffine(img, m, (cfg.width, cfg.height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            cv2.addWeighted(img, 0.5, zoom, 0.5, 0.0, dst=img)
         return img
 
     def _pixels(self, pc: np.ndarray) -> np.ndarray:
@@ -592,8 +821,7 @@ class Camera:
 
     # Ground ------------------------------------------------------------------------------------
 
-    def _draw_ground(self, img: np.ndarray, pose: CameraPose, ground: list[sc.GroundPolygon]) -> None:
-        gc = self._ground_cache(ground)
+    def _draw_ground(self, img: np.ndarray, pose: CameraPose, gc: _GroundCache, level: int) -> None:
         if not gc.order:
             return
         pos, rot = pose
@@ -632,7 +860,7 @@ class Camera:
             fixed = self._pixels(pc[:m])
         draw_l, strad_l = draw.tolist(), straddle.tolist()
         s_l, e_l = gc.starts_l, gc.ends_l
-        for color, members in gc.batches:
+        for (_, members), color in zip(gc.batches, gc.lit[level]):
             pts = []
             for i in members:
                 if draw_l[i]:
@@ -645,30 +873,110 @@ class Camera:
 
     # Boxes, light heads, signs -----------------------------------------------------------------
 
-    def _draw_objects(self, img: np.ndarray, pose: CameraPose, scene: sc.Scene, ego_box_id: int | None) -> None:
+    def _actor_parts(self, scene: sc.Scene, boxes: list, eye: np.ndarray, fwd: np.ndarray) -> tuple:
+        """Rows (features 1, x, y, z0, L, W, H, yaw), albedo, entity index, decals, of the actors
+        near enough and not behind the camera."""
+        looks, sel = [], []
+        ex, ey = float(eye[0]), float(eye[1])
+        fx, fy = float(fwd[0]), float(fwd[1])
+        lim = self.cfg.max_range
+        for i, b in enumerate(boxes):
+            aid = b.actor_id if b.actor_id >= 0 else 1_000_000 + i
+            lk = ap.look_for(scene.seed, aid, b.kind, b.length, b.width, b.height)
+            dx, dy = b.x - ex, b.y - ey
+            if dx * fx + dy * fy < -lk.radius or dx * dx + dy * dy > (lim + lk.radius) ** 2:
+                continue
+            looks.append(lk)
+            sel.append(i)
+        if not looks:
+            return None
+        key = tuple(map(id, looks))
+        packed = self._looks.get(key)
+        if packed is None:
+            if len(self._looks) > 256:
+                self._looks.clear()
+            counts = np.array([len(lk.parts) for lk in looks])
+            first = np.cumsum(counts) - counts
+            dcounts = [len(lk.decal_part) for lk in looks]
+            packed = self._looks[key] = (
+                np.concatenate([lk.parts for lk in looks]), np.concatenate([lk.albedo for lk in looks]),
+                np.repeat(np.arange(len(looks)), counts), counts,
+                np.concatenate([lk.decal_part + f for lk, f in zip(looks, first.tolist())]),
+                np.concatenate([lk.decal_face for lk in looks]), np.concatenate([lk.decal_uv for lk in looks]),
+                np.concatenate([lk.decal_albedo for lk in looks]), np.concatenate([lk.decal_role for lk in looks]),
+                np.repeat(np.arange(len(looks)), dcounts))
+        parts, albedo, owner, counts, d_row, d_face, d_uv, d_alb, d_role, d_owner = packed
+        pose = np.array([(boxes[i].x, boxes[i].y, boxes[i].yaw) for i in sel])
+        c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+        bx, by, c, s, yaw = (np.repeat(v, counts) for v in (pose[:, 0], pose[:, 1], c, s, pose[:, 2]))
+        rows = np.empty((len(parts), 8))
+        rows[:, 0] = 1.0
+        rows[:, 1] = bx + parts[:, 0] * c - parts[:, 1] * s
+        rows[:, 2] = by + parts[:, 0] * s + parts[:, 1] * c
+        rows[:, 3:7] = parts[:, 2:6]
+        rows[:, 7] = yaw
+        flags = [(boxes[i].brake, boxes[i].indicator) for i in sel]
+        return rows, albedo, owner, (d_row, d_face, d_uv, d_alb, d_role, d_owner), flags
+
+    def _draw_objects(self, img: np.ndarray, pose: CameraPose, scene: sc.Scene, ego_box_id: int | None,
+                      st: _Style, gain: float) -> None:
         eye, rot = pose
-        # Every solid is a box row: scene boxes, then light housings, then sign posts.
-        boxes, lights, signs = scene.boxes, scene.lights, scene.signs
-        rows = [(1.0, b.x, b.y, b.z0, b.length, b.width, b.height, b.yaw) for b in boxes]
-        cols = [b.color for b in boxes]
+        boxes = list(scene.boxes)
         if ego_box_id is not None and 0 <= ego_box_id < len(boxes):
-            del rows[ego_box_id], cols[ego_box_id]
-        nb, nl = len(rows), len(lights)
+            del boxes[ego_box_id]
+        fwd = rot[2, :2] / max(float(np.hypot(*rot[2, :2])), 1e-9)
+        rows_l, alb_l, ent_l, dec_l = [], [], [], []
+        n_ent, flags = 0, []
+        act = self._actor_parts(scene, boxes, eye, fwd) if boxes else None
+        if act is not None:
+            rows, albedo, owner, dec, flags = act
+            rows_l.append(rows)
+            alb_l.append(albedo)
+            ent_l.append(owner)
+            dec_l.append((dec[0], dec[1], dec[2], dec[3], dec[4], dec[5]))
+            n_ent = len(flags)
+        n_act_rows = sum(len(r) for r in rows_l)
+        sn = scene.scenery
+        if sn is not None and len(sn.rows):
+            rel = sn.rows[:, :2] - eye[:2]
+            near = (np.hypot(rel[:, 0], rel[:, 1]) - sn.radius <= self.cfg.scenery_range) & (rel @ fwd >= -sn.radius)
+            if near.any():
+                idx = np.flatnonzero(near)
+                rows = np.empty((len(idx), 8))
+                rows[:, 0] = 1.0
+                rows[:, 1:] = sn.rows[idx]
+                rows_l.append(rows)
+                alb_l.append(sn.albedo[idx])
+                ent_l.append(sn.entity[idx] + n_ent)
+                n_ent += int(sn.entity[idx].max()) + 1
+                remap = np.cumsum(near) - 1 + n_act_rows
+                dm = near[sn.decal_row]
+                dec_l.append((remap[sn.decal_row[dm]], sn.decal_face[dm], sn.decal_uv[dm], sn.decal_albedo[dm],
+                              sn.decal_role[dm], np.full(int(dm.sum()), -1)))
+        n_solid = sum(len(r) for r in rows_l)
+        lights, signs = scene.lights, scene.signs
+        extra = []
         for lh in lights:
-            z0 = lh.z - HOUSING_HEIGHT / 2
-            rows.append((1.0, lh.x, lh.y, z0, HOUSING_DEPTH, HOUSING_WIDTH, HOUSING_HEIGHT, lh.yaw))
+            extra.append((1.0, lh.x, lh.y, lh.z - HOUSING_HEIGHT / 2, HOUSING_DEPTH, HOUSING_WIDTH, HOUSING_HEIGHT, lh.yaw))
         for sg in signs:
-            top = max(sg.z - SIGN_APOTHEM, 0.0)
-            rows.append((1.0, sg.x, sg.y, 0.0, SIGN_POST_WIDTH, SIGN_POST_WIDTH, top, sg.yaw))
-        if not rows:
+            extra.append((1.0, sg.x, sg.y, 0.0, SIGN_POST_WIDTH, SIGN_POST_WIDTH, max(sg.z - SIGN_APOTHEM, 0.0), sg.yaw))
+        if extra:
+            rows_l.append(np.array(extra))
+            alb = np.empty((len(extra), 6, 3))
+            alb[: len(lights)] = COLOR_HOUSING
+            alb[len(lights):] = COLOR_POST
+            alb_l.append(alb)
+            ent_l.append(np.arange(n_ent, n_ent + len(extra)))
+        if not rows_l:
             return
-        nr = len(rows)
+        a = np.concatenate(rows_l) if len(rows_l) > 1 else rows_l[0]
+        albedo = np.concatenate(alb_l) if len(alb_l) > 1 else alb_l[0]
+        ent = np.concatenate(ent_l) if len(ent_l) > 1 else ent_l[0]
+        nr = len(a)
+        nl = len(lights)
         # Features of each row (see _OBJ_FEATURES): everything below is linear in them.
-        a = np.array(rows, dtype=np.float64)
         cs = np.cos(a[:, 7:8] - _PHASE)  # cos yaw, sin yaw
         phi = np.concatenate((a, cs, (a[:, _PROD_COLS, None] * cs[:, None, :]).reshape(nr, 8)), axis=1)
-        # One product gives the camera-frame corners and lamp point (B, 9, 3) and the per-row
-        # terms (B, 16).
         m = np.empty((18, 43))
         m[:, :27] = (_OBJ_WORLD @ rot.T).reshape(18, 27)
         m0 = m[0, :27].reshape(9, 3)  # a view: the constant feature's row
@@ -682,93 +990,189 @@ class Camera:
         rel = terms[:, 6:9]  # row centre from the eye
         dist2 = (rel * rel).sum(axis=1)
         cz = pts_c[:, :8, 2]
-        # Drop what is out of range, entirely behind the near plane, or encloses the camera; plain
-        # boxes also when all corners are outside one side of the frustum.
-        keep = (dist2 <= self._max_range2) & (cz.max(axis=1) >= NEAR_PLANE) & vis.any(axis=1)
-        if nb:
-            keep[:nb] &= (pts_c[:nb, :8] @ self._planes[:4].T).min(axis=1).max(axis=1) <= 0.0
+        keep = (dist2 <= (self.cfg.max_range + 15.0) ** 2) & (cz.max(axis=1) >= NEAR_PLANE) & vis.any(axis=1)
+        keep &= (pts_c[:, :8] @ self._planes[:4].T).min(axis=1).max(axis=1) <= 0.0
+        # Level of detail: rows smaller than about a pixel are left out.
+        size = np.sqrt(a[:, 4] ** 2 + a[:, 5] ** 2 + a[:, 6] ** 2)
+        keep &= self._f * size >= LOD_PX * np.maximum(cz.mean(axis=1), NEAR_PLANE)
         if not keep.any():
             return
-        col = np.empty((nr, 3))
-        if nb:
-            col[:nb] = cols
-        col[nb : nb + nl] = COLOR_HOUSING
-        col[nb + nl :] = COLOR_POST
-        shaded = np.rint(col[:, None, :] * terms[:, 9:15, None])  # shaded face colours
-        np.maximum(shaded, 0.0, out=shaded)
-        np.minimum(shaded, 255.0, out=shaded)
-        fixed = self._pixels(pts_c.reshape(-1, 3)).reshape(nr, 9, 2)
-        quads = fixed[:, _FACES].copy()  # (B, 6, 4, 2)
-        frame = _BoxFrame(pts_c, quads, (cz.min(axis=1) >= NEAR_PLANE).tolist(), vis.tolist(), shaded.tolist())
-        keep_l = keep.tolist()
+        ki = np.flatnonzero(keep)
+        at = np.full(nr, -1, np.intp)
+        at[ki] = np.arange(len(ki))
+        cs_k, pts_k, vis_k, dist2_k = cs[ki], pts_c[ki], vis[ki], dist2[ki]
+        # Light on each face: ambient plus sun by the face's normal, in the preset's tint.
+        c_, s_ = cs_k[:, 0], cs_k[:, 1]
+        sx, sy = st.sun_dir[0], st.sun_dir[1]
+        zero = np.zeros(len(ki))
+        horiz = np.stack([c_ * sx + s_ * sy, -(c_ * sx + s_ * sy), -s_ * sx + c_ * sy, s_ * sx - c_ * sy,
+                          zero, zero], axis=1)
+        light = self._light(st, _FACE_NZ[None, :], horiz)  # (K, 6, 3)
+        dist = np.sqrt(dist2_k)
+        fog = st.fog_max * (1.0 - np.exp(-dist / st.visibility))  # (K,)
+        col = albedo[ki] * light * gain
+        col = col * (1.0 - fog)[:, None, None] + (st.fog_rgb * gain) * fog[:, None, None]
+        shaded = np.clip(np.rint(col), 0.0, 255.0)
+        fixed = self._pixels(pts_k.reshape(-1, 3)).reshape(len(ki), 9, 2)
+        quads = np.ascontiguousarray(fixed[:, _FACES])  # (K, 6, 4, 2)
+        # Decals: quads on the faces of their rows.
+        dec_items = self._decals(scene, st, gain, dec_l, pts_k, vis_k, at, light, fog, flags)
+        # Painter's order: objects far to near by their first row's distance, rows in order.
+        first = np.zeros(int(ent.max()) + 1, np.intp)
+        first[ent[::-1]] = np.arange(nr)[::-1]
+        order = ki[np.lexsort((ki, -dist2[first[ent[ki]]]))].tolist()
+        all_front = (pts_k[:, :8, 2].min(axis=1) >= NEAR_PLANE).tolist()
+        vis_l, col_l, at_l = vis_k.tolist(), shaded.tolist(), at.tolist()
+        lamp_q = fixed[:, 8].tolist()
+        corners = None
+        fill = cv2.fillConvexPoly
         lamp_rows = None
-        for r in np.argsort(-dist2, kind="stable").tolist():  # far to near
-            if not keep_l[r]:
-                continue
-            if r < nb:
-                self._draw_box(img, r, frame)
-            elif r < nb + nl:
-                self._draw_box(img, r, frame)
-                if lamp_rows is None:
-                    lamp_rows = (terms[:, 15].tolist(), pts_c[:, 8, 2].tolist(), fixed[:, 8].tolist())
-                lamp = self._lamp(lights[r - nb], lamp_rows[0][r], lamp_rows[1][r], lamp_rows[2][r])
+        for r in order:
+            k = at_l[r]
+            v, cr = vis_l[k], col_l[k]
+            if all_front[k]:
+                q = quads[k]
+                for f in range(6):
+                    if v[f]:
+                        fill(img, q[f], cr[f], cv2.LINE_8, SHIFT)
+            else:
+                if corners is None:
+                    corners = pts_k[:, :8].tolist()
+                cc = corners[k]
+                for f in range(6):
+                    if v[f]:
+                        clipped = _clip_near_small([cc[k] for k in _FACES_L[f]])
+                        if clipped is not None:
+                            fill(img, self._pixels_small(clipped), cr[f], cv2.LINE_8, SHIFT)
+            if r < n_solid:
+                items = dec_items.get(r)
+                if items:
+                    for q, c, glow in items:
+                        fill(img, q, c, cv2.LINE_8, SHIFT)
+                        if glow is not None:
+                            cv2.circle(img, glow[0], glow[1], glow[2], -1, cv2.LINE_8, SHIFT)
+            elif r < n_solid + nl:
+                lamp = self._lamp(lights[r - n_solid], float(terms[r, 15]), float(pts_c[r, 8, 2]), lamp_q[k], st,
+                                  float(dist[k]))
                 if lamp is not None:
                     cv2.circle(img, lamp[0], lamp[1], lamp[2], -1, cv2.LINE_8, SHIFT)
             else:
-                self._draw_sign(img, pose, signs[r - nb - nl], r, frame)
+                self._draw_sign(img, pose, signs[r - n_solid - nl], st, gain, float(fog[k]))
 
-    def _lamp(self, lh: sc.LightHead, dot: float, z: float, q: list) -> tuple | None:
+    def _decals(self, scene, st: _Style, gain: float, dec_l: list, pts_c, vis, at, light, fog, flags) -> dict:
+        """row -> [(fixed-point quad, colour, glow or None)] of the decals to draw on that row.
+        pts_c, vis, light, fog: of the kept rows; at: row -> its place among them (-1: not kept)."""
+        if not dec_l:
+            return {}
+        d_row_all = np.concatenate([d[0] for d in dec_l])
+        if not len(d_row_all):
+            return {}
+        d_face = np.concatenate([d[1] for d in dec_l])
+        kr = at[d_row_all]
+        ok = kr >= 0
+        ok[ok] = vis[kr[ok], d_face[ok]]
+        if not ok.any():
+            return {}
+        idx = np.flatnonzero(ok)
+        d_face = d_face[idx]
+        rows_orig = d_row_all[idx]
+        d_row = kr[idx]
+        uv = np.concatenate([d[2] for d in dec_l])[idx]
+        alb = np.concatenate([d[3] for d in dec_l])[idx]
+        owner = np.concatenate([d[5] for d in dec_l])[idx]
+        c0 = pts_c[d_row, _FACE0[d_face]]
+        e1 = pts_c[d_row, _FACE1[d_face]] - c0
+        e3 = pts_c[d_row, _FACE3[d_face]] - c0
+        u = uv[:, [0, 1, 1, 0]]
+        v = uv[:, [2, 2, 3, 3]]
+        pts = c0[:, None, :] + u[:, :, None] * e1[:, None, :] + v[:, :, None] * e3[:, None, :]  # (D, 4, 3)
+        front = pts[:, :, 2].min(axis=1) >= NEAR_PLANE
+        if not front.any():
+            return {}
+        q = self._pixels(pts.reshape(-1, 3)).reshape(-1, 4, 2)
+        span = (q.max(axis=1) - q.min(axis=1)).max(axis=1)
+        role = np.concatenate([d[4] for d in dec_l])[idx]
+        front &= (span >= DECAL_LOD_PX * _SCALE) | (role != ap.PLAIN)
+        f = fog[d_row]
+        col = alb * light[d_row, d_face] * gain
+        col = col * (1.0 - f)[:, None] + (st.fog_rgb * gain) * f[:, None]
+        col = np.clip(np.rint(col), 0, 255).tolist()
+        night = st.preset.night
+        blink = (scene.time % _BLINK) < _BLINK / 2
+        flash_a = (scene.time % _FLASH) < _FLASH / 2
+        out: dict = {}
+        role_l, owner_l, rows_l, front_l = role.tolist(), owner.tolist(), rows_orig.tolist(), front.tolist()
+        fe = 0.3 * f  # lamps shine through fog
+        for k in range(len(idx)):
+            if not front_l[k]:
+                continue
+            rl = role_l[k]
+            name = None
+            if rl != ap.PLAIN:
+                o = owner_l[k]
+                brake, ind = flags[o] if o >= 0 else (False, 0)
+                if rl == ap.TAIL:
+                    name = "brake" if brake else ("tail" if night else None)
+                elif rl == ap.HEAD:
+                    name = "head" if night else None
+                elif rl == ap.IND_LEFT:
+                    name = "indicator" if ind < 0 and blink else None
+                elif rl == ap.IND_RIGHT:
+                    name = "indicator" if ind > 0 and blink else None
+                elif rl == ap.BAR_A:
+                    name = "bar_a" if flash_a else None
+                elif rl == ap.BAR_B:
+                    name = "bar_b" if not flash_a else None
+                elif rl in (ap.WINDOW_LIT, ap.LAMP):
+                    name = ("window" if rl == ap.WINDOW_LIT else "lamp") if night else None
+            glow = None
+            c = col[k]
+            if name is not None:
+                e = np.array(ap.EMISSIVE_RGB[name], float)
+                fk = fe[k]
+                c = np.clip(np.rint(e * (1 - fk) + st.fog_rgb * fk), 0, 255).tolist()
+                if name != "window":
+                    qq = q[k]
+                    ctr = qq.mean(axis=0)
+                    ext = float(np.abs(qq - ctr).max()) / _SCALE
+                    rad = max(GLOW_MIN_RADIUS_PX * (1.4 if night else 1.0), ext * 0.6)
+                    glow = ((int(ctr[0]), int(ctr[1])), int(round(rad * _SCALE)), c)
+            out.setdefault(rows_l[k], []).append((q[k], c, glow))
+        return out
+
+    def _lamp(self, lh: sc.LightHead, dot: float, z: float, q: list, st: _Style, dist: float) -> tuple | None:
         """None, or the (centre, radius, colour) in fixed point of a light's lit lamp. dot: light
         forward . (lamp - eye); z: the lamp's depth; q: its fixed-point pixel."""
         # Lit lamp only when it faces the camera: dot(light forward, camera -> lamp) < 0.
         if dot >= 0.0 or z < NEAR_PLANE:
             return None
         radius = max(LAMP_MIN_RADIUS_PX, self._f * LAMP_RADIUS / z)
-        return (q[0], q[1]), round(radius * _SCALE), sc.LIGHT_RGB.get(lh.state, (255, 255, 255))
+        rgb = np.array(sc.LIGHT_RGB.get(lh.state, (255, 255, 255)), float)
+        fk = 0.3 * st.fog_max * (1.0 - math.exp(-dist / st.visibility))
+        c = tuple(int(v) for v in np.clip(np.rint(rgb * (1 - fk) + st.fog_rgb * fk), 0, 255))
+        return (q[0], q[1]), round(radius * _SCALE), c
 
-    def _draw_box(self, img: np.ndarray, r: int, fr: "_BoxFrame") -> None:
-        colors, vis = fr.colors[r], fr.faces[r]
-        if fr.all_front[r]:
-            q = fr.fixed[r]
-            for f in range(6):
-                if vis[f]:
-                    cv2.fillConvexPoly(img, q[f], colors[f], cv2.LINE_8, SHIFT)
-            return
-        corners = fr.corners_c[r].tolist()
-        for f in range(6):
-            if not vis[f]:
-                continue
-            clipped = _clip_near_small([corners[k] for k in _FACES_L[f]])
-            if clipped is not None:
-                cv2.fillConvexPoly(img, self._pixels_small(clipped), colors[f], cv2.LINE_8, SHIFT)
-
-    def _draw_sign(self, img: np.ndarray, pose: CameraPose, sg: sc.Sign, r: int, fr: "_BoxFrame") -> None:
+    def _draw_sign(self, img: np.ndarray, pose: CameraPose, sg: sc.Sign, st: _Style, gain: float, fog: float) -> None:
         fwd = np.array([math.cos(sg.yaw), math.sin(sg.yaw), 0.0])
         centre = np.array([sg.x, sg.y, sg.z]) + fwd * (SIGN_POST_WIDTH / 2 + 0.01)
         facing = float(fwd @ (pose.position - centre)) > 0.0
-        # The plate is in front of its post: seen from the front the post goes first.
+        lit = self._light(st, np.array(0.0), np.array(0.5))[0] * gain
+
+        def shade(c):
+            v = np.array(c) * lit * (1 - fog) + st.fog_rgb * gain * fog
+            return tuple(int(x) for x in np.clip(np.rint(v), 0, 255))
+
         if facing:
-            self._draw_box(img, r, fr)
-            self._fill_3d(img, pose, _octagon(centre, sg.yaw, SIGN_APOTHEM), COLOR_SIGN_RIM)
-            self._fill_3d(img, pose, _octagon(centre, sg.yaw, SIGN_APOTHEM * 0.85), COLOR_SIGN_RED)
+            self._fill_3d(img, pose, _octagon(centre, sg.yaw, SIGN_APOTHEM), shade(COLOR_SIGN_RIM))
+            self._fill_3d(img, pose, _octagon(centre, sg.yaw, SIGN_APOTHEM * 0.85), shade(COLOR_SIGN_RED))
         else:
-            self._fill_3d(img, pose, _octagon(centre, sg.yaw, SIGN_APOTHEM), COLOR_SIGN_BACK)
-            self._draw_box(img, r, fr)
+            self._fill_3d(img, pose, _octagon(centre, sg.yaw, SIGN_APOTHEM), shade(COLOR_SIGN_BACK))
 
     def _fill_3d(self, img: np.ndarray, pose: CameraPose, poly_world: np.ndarray, color) -> None:
         clipped = clip_near(to_camera_frame(pose, poly_world))
         if clipped is not None:
             cv2.fillConvexPoly(img, self._pixels(clipped), color, cv2.LINE_8, SHIFT)
 
-
-class _BoxFrame(NamedTuple):
-    """Per-frame geometry of all box rows, shared by the drawing helpers."""
-
-    corners_c: np.ndarray  # (B, 8, 3) camera-frame corners [m]
-    fixed: np.ndarray  # (B, 6, 4, 2) fixed-point pixels of each face, valid where all_front
-    all_front: list  # (B,) every corner beyond the near plane
-    faces: list  # (B, 6) whether each face looks towards the camera
-    colors: list  # (B, 6, 3) shaded colours
 
 
 # Benchmark ---------------------------------------------------------------------------------------

@@ -20,9 +20,6 @@ STEER_RANGE = (-np.pi / 4, np.pi / 4)  # [rad]
 ROUTE_TIMEOUT_BASE = 30.0  # [s] route timeout = base + length / min average speed
 ROUTE_MIN_AVG_SPEED = 2.0  # [m/s]
 
-# Rendering variations ("weather"): per-channel RGB gain applied to camera frames.
-WEATHER_GAIN = {0: (1.0, 1.0, 1.0), 1: (0.85, 0.85, 0.9), 2: (0.75, 0.6, 0.5), 3: (0.7, 0.75, 0.8)}
-
 Builder = Callable[[dict, np.random.Generator], World]
 
 
@@ -113,6 +110,7 @@ class EtaEnv(AbstractEnv):
 
     def _create_road(self) -> None:
         self.world = self.builder(dict(self.route_spec.params), self.np_random)
+        self.world.appearance_seed = int(self.route_spec.seed)
         self.road = self.world.road
 
     def _create_vehicles(self) -> None:
@@ -190,12 +188,15 @@ class EtaEnv(AbstractEnv):
     def render_camera(self) -> np.ndarray:
         e = self.world.ego
         scene = self.world.scene()
-        img = self.camera.render(scene, float(e.position[0]), float(e.position[1]),
-                                 float(e.heading), ego_box_id=len(scene.boxes) - 1)
-        gain = WEATHER_GAIN.get(self.route_spec.weather % len(WEATHER_GAIN))
-        if gain != (1.0, 1.0, 1.0):
-            img = (img * np.array(gain, dtype=np.float32)).astype(np.uint8)
-        return img
+        return self.camera.render(scene, float(e.position[0]), float(e.position[1]), float(e.heading),
+                                  ego_box_id=len(scene.boxes) - 1, weather=self.weather)
+
+    @property
+    def weather(self):
+        """The route's weather preset (sim.weather.PRESETS[route.weather])."""
+        from eta_bench.sim.weather import preset
+
+        return preset(self.route_spec.weather)
 
     def render_bev(self) -> np.ndarray:
         e = self.world.ego

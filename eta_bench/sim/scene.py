@@ -34,6 +34,7 @@ class GroundPolygon:
     points: np.ndarray  # Shape: (N, 2) world x, y [m], simple polygon, any winding
     color: tuple[int, int, int]
     layer: int = LAYER_ROAD
+    when: str = ""  # "" always; "wet": only on a wet road; "night": only at night
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,9 @@ class Box:
     color: tuple[int, int, int]
     kind: str = "vehicle"  # vehicle | emergency | pedestrian | bicycle | cone | parked | door | debris
     z0: float = 0.0  # [m] bottom
+    actor_id: int = -1  # with the scene's seed, picks the actor's look (camera.appearance)
+    brake: bool = False  # decelerating (or held standing): brake lights lit
+    indicator: int = 0  # -1 left, +1 right: changing lane or turning that way
 
 
 @dataclass(frozen=True)
@@ -81,3 +85,8 @@ class Scene:
     boxes: list[Box] = field(default_factory=list)
     lights: list[LightHead] = field(default_factory=list)
     signs: list[Sign] = field(default_factory=list)
+    seed: int = 0  # route seed: actors' looks, the scenery, sensor noise
+    time: float = 0.0  # [s] world time (blinking lamps)
+    tick: int = 0  # frame index (sensor noise and exposure per frame)
+    scenery: object | None = None  # a sim.scenery.Scenery: static solids beside the road
+    ego_speed: float = 0.0  # [m/s] (motion blur)

@@ -1,6 +1,7 @@
 """The world of one route: road, route path, actors, signals and scripted behaviour."""
 from __future__ import annotations
 
+import dataclasses
 import enum
 from dataclasses import dataclass, field
 from typing import Callable
@@ -223,6 +224,9 @@ class World:
         self.ego_progress = 0.0  # kept up to date by the event monitor
         self._ground_extra: list[sc.GroundPolygon] = []
         self.background = BackgroundTraffic(self)  # Bench2Drive's BackgroundActivity (spec R1)
+        self.appearance_seed = 0  # the route seed (set by the env): actors' looks, scenery, noise
+        self._scenery = None  # built on the first scene()
+        self._speed_memo: dict = {}  # id(actor) -> (tick, speed, previous tick, its speed)
 
     # --- building -------------------------------------------------------------------------
 
@@ -434,7 +438,10 @@ class World:
 
     def scene(self) -> sc.Scene:
         # The ego's own box too: the bird's-eye view shows it; the camera, inside it, skips it.
-        boxes = [ac.to_box(a) for a in self.actors()] + [ac.to_box(self.ego)]
+        movers = self.actors() + [self.ego]
+        boxes = [ac.to_box(a) for a in movers]
+        boxes = [dataclasses.replace(b, actor_id=int(getattr(a, "actor_id", -1)), brake=self._braking(a),
+                                     indicator=_indicator(a)) for a, b in zip(movers, boxes)]
         lights = []
         for tl in self.lights:
             st = tl.state(self.time)
@@ -450,4 +457,50 @@ class World:
             lane = self.layout.lane(ss.lane)
             p = lane.position(ss.s, lane.width_at(ss.s) / 2 + 0.6)
             signs.append(sc.Sign(float(p[0]), float(p[1]), float(lane.heading_at(ss.s) + np.pi)))
-        return sc.Scene(ground=self.layout.ground, boxes=boxes, lights=lights, signs=signs)
+        if self._scenery is None:
+            from eta_bench.sim import scenery
+
+            self._scenery = scenery.build(self.layout, self.appearance_seed)
+        return sc.Scene(ground=self.layout.ground, boxes=boxes, lights=lights, signs=signs,
+                        seed=self.appearance_seed, time=self.time, tick=self.tick,
+                        scenery=self._scenery, ego_speed=float(self.ego.speed))
+
+    def _braking(self, actor) -> bool:
+        """Whether an actor's brake lights are lit: slowing by more than BRAKE_DECEL since the
+        last tick it was drawn, or a car held standing."""
+        v = float(getattr(actor, "speed", 0.0))
+        aid = int(getattr(actor, "actor_id", -1))
+        key = aid if aid >= 0 else id(actor)
+        memo = self._speed_memo.get(key)
+        if memo is None:
+            prev_t, prev_v = self.tick, v
+        elif memo[0] == self.tick:
+            prev_t, prev_v = memo[2], memo[3]
+        else:
+            prev_t, prev_v = memo[0], memo[1]
+        self._speed_memo[key] = (self.tick, v, prev_t, prev_v)
+        dt = max(self.tick - prev_t, 1) * DT
+        moving_kind = ac.actor_kind(actor) in ("vehicle", "emergency", "ego")
+        return (prev_v - v) / dt > BRAKE_DECEL or (moving_kind and v < 0.1 and prev_t != self.tick)
+
+
+BRAKE_DECEL = 1.0  # [m/s2] deceleration above which a vehicle's brake lights show
+
+
+def _indicator(actor) -> int:
+    """-1 / +1 while a traffic car changes lane to its left / right or drives a turning arc."""
+    lane_index = getattr(actor, "lane_index", None)
+    target = getattr(actor, "target_lane_index", None)
+    road = getattr(actor, "road", None)
+    if lane_index is None or road is None:
+        return 0
+    try:
+        if target is not None and tuple(target) != tuple(lane_index):
+            lat = road.network.get_lane(target).local_coordinates(actor.position)[1]
+            return 1 if lat < -0.3 else (-1 if lat > 0.3 else 0)
+        lane = getattr(actor, "lane", None)
+        if isinstance(lane, CircularLane):
+            return 1 if lane.direction > 0 else -1
+    except (KeyError, IndexError, AttributeError):
+        return 0
+    return 0

@@ -9,7 +9,6 @@ import pytest
 from eta_bench.sim import scene as sc
 from eta_bench.sim.bev import BevConfig, BirdsEye, draw_path, world_to_bev
 from eta_bench.sim.camera import (
-    COLOR_SIGN_RED,
     NEAR_PLANE,
     Camera,
     CameraConfig,
@@ -22,10 +21,12 @@ from eta_bench.sim.camera import (
 )
 
 CFG = CameraConfig()
+IDEAL = CameraConfig(noise=0.0, exposure_jitter=0.0)  # no sensor noise: exact pixel comparisons
 F = 128.0 / math.tan(math.radians(50.0))  # (W/2) / tan(fov/2) for the defaults [px]
 P = math.radians(4.0)  # default pitch [rad]
 H = 1.6  # default mount height [m]
 MX = 1.5  # default mount offset [m]
+LAMP_TOL = 64  # [DN] a lamp's pixel after haze, exposure and sensor noise is within this of its colour
 
 
 def road_strip(x0: float, x1: float, half_width: float = 6.0, step: float = 5.0) -> sc.GroundPolygon:
@@ -35,8 +36,15 @@ def road_strip(x0: float, x1: float, half_width: float = 6.0, step: float = 5.0)
     return sc.GroundPolygon(np.vstack([left, right[::-1]]), sc.COLOR_ROAD, sc.LAYER_ROAD)
 
 
-def count_color(img: np.ndarray, color) -> int:
-    return int(np.all(img == np.array(color, dtype=np.uint8), axis=2).sum())
+def count_color(img: np.ndarray, color, tol: int = 0) -> int:
+    """Pixels within `tol` of `color` in every channel."""
+    d = np.abs(img.astype(np.int16) - np.array(color, dtype=np.int16))
+    return int((d.max(axis=2) <= tol).sum())
+
+
+def count_red(img: np.ndarray) -> int:
+    r, g, b = (img[..., i].astype(np.int16) for i in range(3))
+    return int(((r > 120) & (r - g > 70) & (r - b > 70)).sum())
 
 
 # Projection ----------------------------------------------------------------------------------
@@ -137,8 +145,8 @@ def test_red_light_20m_ahead_is_red_at_its_pixel():
     uv, _ = project(CFG, 0.0, 0.0, 0.0, np.array([[MX + 20.0, 0.0, 5.0]]))
     c, r = int(uv[0, 0]), int(uv[0, 1])
     window = img[r - 1 : r + 2, c - 1 : c + 2]
-    assert count_color(window, sc.LIGHT_RGB["red"]) >= 4
-    assert count_color(img, sc.LIGHT_RGB["red"]) >= 6
+    assert count_color(window, sc.LIGHT_RGB["red"], LAMP_TOL) >= 4
+    assert count_color(img, sc.LIGHT_RGB["red"], LAMP_TOL) >= 6
 
 
 @pytest.mark.parametrize("lateral", [0.0, 1.5, 3.0, -3.0])
@@ -146,61 +154,64 @@ def test_default_config_light_30m_shows_its_colour(lateral):
     for state, other in (("red", "green"), ("green", "red")):
         scene = sc.Scene(lights=[sc.LightHead(30.0, lateral, 5.0, math.pi, state)])
         img = Camera().render(scene, 0.0, 0.0, 0.0)
-        assert count_color(img, sc.LIGHT_RGB[state]) >= 6
-        assert count_color(img, sc.LIGHT_RGB[other]) == 0
+        assert count_color(img, sc.LIGHT_RGB[state], LAMP_TOL) >= 6
+        assert count_color(img, sc.LIGHT_RGB[other], LAMP_TOL) == 0
 
 
 def test_light_facing_away_shows_no_lamp():
     scene = sc.Scene(lights=[sc.LightHead(30.0, 0.0, 5.0, 0.0, "red")])
     img = Camera().render(scene, 0.0, 0.0, 0.0)
-    assert count_color(img, sc.LIGHT_RGB["red"]) == 0
+    assert count_color(img, sc.LIGHT_RGB["red"], LAMP_TOL) == 0
 
 
 def test_stop_sign_only_from_the_front():
     ahead = sc.Scene(signs=[sc.Sign(20.0, 3.0, math.pi)])
     away = sc.Scene(signs=[sc.Sign(20.0, 3.0, 0.0)])
-    assert count_color(Camera().render(ahead, 0.0, 0.0, 0.0), COLOR_SIGN_RED) >= 4
-    assert count_color(Camera().render(away, 0.0, 0.0, 0.0), COLOR_SIGN_RED) == 0
+    assert count_red(Camera().render(ahead, 0.0, 0.0, 0.0)) >= 4
+    assert count_red(Camera().render(away, 0.0, 0.0, 0.0)) == 0
 
 
 def test_box_ahead_occludes_road_and_right_is_right():
     road = road_strip(-20.0, 100.0, half_width=8.0)
-    cam = Camera()
+    cam = Camera(IDEAL)
     target = np.array([[MX + 15.0, 0.0, 0.75], [MX + 15.0, 2.5, 0.75]])
     uv, _ = project(CFG, 0.0, 0.0, 0.0, target)
     (c0, r0), (c1, r1) = uv.astype(int)
     empty = cam.render(sc.Scene(ground=[road]), 0.0, 0.0, 0.0)
-    assert tuple(empty[r0, c0]) == sc.COLOR_ROAD and tuple(empty[r1, c1]) == sc.COLOR_ROAD
-    box = sc.Box(MX + 15.0 + 2.25, 2.5, 0.0, 4.5, 1.8, 1.5, (200, 0, 0))
+    assert tuple(empty[r0, c0]) == tuple(empty[r1, c1])  # both on the road
+    box = sc.Box(MX + 15.0 + 2.25, 2.5, 0.0, 4.5, 1.8, 1.5, (200, 0, 0), kind="wall")
     img = cam.render(sc.Scene(ground=[road], boxes=[box]), 0.0, 0.0, 0.0)
-    # The box stands to the right (y = +2.5 m) and covers its pixel with shaded red only.
-    px = img[r1, c1]
-    assert px[0] > 100 and px[1] == 0 and px[2] == 0
-    assert tuple(img[r0, c0]) == sc.COLOR_ROAD
+    # The box stands to the right (y = +2.5 m) and covers its pixel; the road ahead stays road.
+    assert tuple(img[r1, c1]) != tuple(empty[r1, c1])
+    assert tuple(img[r0, c0]) == tuple(empty[r0, c0])
     assert c1 > 128
 
 
 def test_ego_box_and_enclosing_box_are_skipped():
     road = road_strip(-20.0, 100.0)
-    ego = sc.Box(0.0, 0.0, 0.0, 4.6, 1.9, 1.5, (255, 0, 255))
+    plain = Camera().render(sc.Scene(ground=[road]), 0.0, 0.0, 0.0)
+    ego = sc.Box(0.0, 0.0, 0.0, 4.6, 1.9, 1.5, (255, 0, 255), kind="wall")
     # The camera (1.5 m ahead, 1.6 m up) is just above this box: only ego_box_id hides its roof.
     img = Camera().render(sc.Scene(ground=[road], boxes=[ego]), 0.0, 0.0, 0.0, ego_box_id=0)
-    assert count_color(img, (255, 0, 255)) == 0
+    assert np.array_equal(img, plain)
     img = Camera().render(sc.Scene(ground=[road], boxes=[ego]), 0.0, 0.0, 0.0)
-    assert count_color(img, (255, 0, 255)) > 0
-    inside = sc.Box(0.0, 0.0, 0.0, 5.0, 2.0, 2.0, (255, 0, 255))
+    assert not np.array_equal(img, plain)
+    inside = sc.Box(0.0, 0.0, 0.0, 5.0, 2.0, 2.0, (255, 0, 255), kind="wall")
     img = Camera().render(sc.Scene(ground=[road], boxes=[inside]), 0.0, 0.0, 0.0)
-    assert np.array_equal(img, Camera().render(sc.Scene(ground=[road]), 0.0, 0.0, 0.0))
+    assert np.array_equal(img, plain)
 
 
 def test_polygon_passing_under_camera_fills_bottom_rows():
     scene = sc.Scene(ground=[road_strip(-20.0, 80.0)])
-    img = Camera().render(scene, 0.0, 0.0, 0.0)
-    assert np.all(img[-10:] == np.array(sc.COLOR_ROAD, dtype=np.uint8))
-    assert np.all(img[0] == np.array(sc.COLOR_SKY, dtype=np.uint8))
+    cam = Camera(IDEAL)
+    img = cam.render(scene, 0.0, 0.0, 0.0)
+    empty = cam.render(sc.Scene(), 0.0, 0.0, 0.0)
+    road = img[-1, 128]
+    assert np.all(img[-10:] == road) and tuple(road) != tuple(empty[-1, 128])
+    assert np.array_equal(img[0], empty[0])  # the sky
     # Turned sideways the strip still only passes under the camera: no crash, road at the bottom.
-    img = Camera().render(scene, 10.0, 0.0, 1.2)
-    assert tuple(img[-1, 128]) == sc.COLOR_ROAD
+    img = cam.render(scene, 10.0, 0.0, 1.2)
+    assert tuple(img[-1, 128]) == tuple(road)
 
 
 def test_render_is_deterministic():
@@ -264,9 +275,12 @@ def test_overlapping_ground_polygons_of_one_colour_fill_their_union():
     quad = np.array([[0.0, -1.0], [1.0, -1.0], [1.0, 1.0], [0.0, 1.0]])
     mark = sc.GroundPolygon(quad * [6.0, 0.5] + [6.0, 0.0], sc.COLOR_MARKING, sc.LAYER_MARKING)  # x 6..12 m
     yellow = sc.GroundPolygon(quad * [2.0, 1.0] + [8.0, 0.0], sc.COLOR_MARKING_YELLOW, sc.LAYER_MARKING)  # 8..10 m
-    img = Camera().render(sc.Scene(ground=[a, b, mark, yellow]), 0.0, 0.0, 0.0)
+    cam = Camera(IDEAL)
+    img = cam.render(sc.Scene(ground=[a, b, mark, yellow]), 0.0, 0.0, 0.0)
     uv, _ = project(CFG, 0.0, 0.0, 0.0, np.array([[22.0, 1.5], [9.0, 0.0], [7.0, 0.0]]))
     (c0, r0), (c1, r1), (c2, r2) = uv.astype(int)
-    assert tuple(img[r0, c0]) == sc.COLOR_ROAD  # inside both strips: not cancelled out
-    assert tuple(img[r1, c1]) == sc.COLOR_MARKING_YELLOW  # list order kept within a layer
-    assert tuple(img[r2, c2]) == sc.COLOR_MARKING
+    alone = {k: Camera(IDEAL).render(sc.Scene(ground=[g]), 0.0, 0.0, 0.0) for k, g in
+             (("road", a), ("yellow", yellow), ("white", mark))}
+    assert tuple(img[r0, c0]) == tuple(alone["road"][r0, c0])  # inside both strips: not cancelled out
+    assert tuple(img[r1, c1]) == tuple(alone["yellow"][r1, c1])  # list order kept within a layer
+    assert tuple(img[r2, c2]) == tuple(alone["white"][r2, c2])
