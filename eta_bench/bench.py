@@ -38,7 +38,8 @@ def _stock_road(env):
 
 def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
     """Harness ticks/s with the camera on vs highway-env's raw ticks/s on the same scene, the
-    camera's ms per frame vs highway-env's own render at the same size.
+    camera's ms per frame (with the scenery, in the route's weather and in every preset) vs
+    highway-env's own render at the same size.
     Each figure is the best of three repeats, measured side by side in this one process."""
     from highway_env.envs.common.abstract import AbstractEnv
 
@@ -65,17 +66,23 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
             road.step(DT)
         return ticks / (time.perf_counter() - t0)
 
-    def camera_ms() -> float:
-        env = _typical_env(route_type)
-        for _ in range(40):
-            env.tick([0.3, 0.0])
+    from eta_bench.sim import weather as wx
+
+    cam_env = _typical_env(route_type)
+    for _ in range(40):
+        cam_env.tick([0.3, 0.0])
+
+    def camera_ms(preset) -> float:
+        """The frame of tick 40 (street, scenery and traffic in view) rendered again and again."""
+        env = cam_env
         scene = env.world.scene()
         e = env.world.ego
-        t0 = time.perf_counter()
         ego_box = len(scene.boxes) - 1  # the ego's own box, which the camera sits in
+        args = (float(e.position[0]), float(e.position[1]), float(e.heading))
+        env.camera.render(scene, *args, ego_box_id=ego_box, weather=preset)  # the preset's tables
+        t0 = time.perf_counter()
         for _ in range(ticks):
-            env.camera.render(scene, float(e.position[0]), float(e.position[1]), float(e.heading),
-                              ego_box_id=ego_box)
+            env.camera.render(scene, *args, ego_box_id=ego_box, weather=preset)
         return 1000.0 * (time.perf_counter() - t0) / ticks
 
     def highway_render_ms() -> float:
@@ -97,8 +104,11 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
 
     h = max(harness() for _ in range(3))
     r = max(raw() for _ in range(3))
-    c = min(camera_ms() for _ in range(3))
+    route_preset = cam_env.weather
+    c = min(camera_ms(route_preset) for _ in range(3))
     hr = min(highway_render_ms() for _ in range(3))
+    by_preset = {p.name: round(min(camera_ms(p) for _ in range(2)), 3) for p in wx.PRESETS}
+    worst = max(by_preset, key=by_preset.get)
     env = _typical_env(route_type)
     return {
         "route_type": route_type,
@@ -110,7 +120,11 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
         "camera_ms": round(c, 3),
         "highway_env_render_ms": round(hr, 3),
         "camera_speedup_vs_highway_env_render": round(hr / c, 2),
+        "camera_weather": route_preset.name,
+        "camera_ms_by_weather": by_preset,
+        "camera_speedup_worst_weather": [worst, round(hr / by_preset[worst], 2)],
         "camera_size": [env.camera.cfg.width, env.camera.cfg.height],
+        "scenery_solids": int(len(cam_env.world.scene().scenery.rows)),
         "note": "best of 3 repeats each, one process, one core; raw = stock highway-env "
                 "vehicles (IDMVehicle, Vehicle) on the same road and actors, no camera, no events",
         "numpy": np.__version__,

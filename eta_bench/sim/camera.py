@@ -529,6 +529,9 @@ GLOW_MIN_RADIUS_PX = 1.2  # [px] a lit vehicle lamp is drawn at least this big
 LOD_PX = 0.8  # [px] solids whose diagonal projects smaller than this are not drawn
 DECAL_LOD_PX = 1.5  # [px] plain decals spanning less than this are not drawn (lamps always are)
 _FACE_NZ = np.array([0.0, 0.0, 0.0, 0.0, 1.0, -1.0])  # vertical component of each face's normal
+_EMISSIVE_NAMES = tuple(ap.EMISSIVE_RGB)
+_EM = {n: i for i, n in enumerate(_EMISSIVE_NAMES)}
+_EM_RGB = np.array([ap.EMISSIVE_RGB[n] for n in _EMISSIVE_NAMES], float)
 _ROLE_EMISSIVE = {ap.TAIL: "brake", ap.HEAD: "head", ap.IND_LEFT: "indicator", ap.IND_RIGHT: "indicator",
                   ap.BAR_A: "bar_a", ap.BAR_B: "bar_b", ap.WINDOW_LIT: "window", ap.LAMP: "lamp"}
 _FACE0 = _FACES[:, 0]
@@ -1002,16 +1005,16 @@ class Camera:
         at[ki] = np.arange(len(ki))
         cs_k, pts_k, vis_k, dist2_k = cs[ki], pts_c[ki], vis[ki], dist2[ki]
         # Light on each face: ambient plus sun by the face's normal, in the preset's tint.
-        c_, s_ = cs_k[:, 0], cs_k[:, 1]
         sx, sy = st.sun_dir[0], st.sun_dir[1]
-        zero = np.zeros(len(ki))
-        horiz = np.stack([c_ * sx + s_ * sy, -(c_ * sx + s_ * sy), -s_ * sx + c_ * sy, s_ * sx - c_ * sy,
-                          zero, zero], axis=1)
-        light = self._light(st, _FACE_NZ[None, :], horiz)  # (K, 6, 3)
+        face_sun = np.array([[sx, -sx, sy, -sy, 0.0, 0.0], [sy, -sy, -sx, sx, 0.0, 0.0]])
+        lam = cs_k @ face_sun
+        lam += _FACE_NZ * st.sun_dir[2]
+        np.maximum(lam, 0.0, out=lam)
+        light = (st.ambient + st.sun * lam)[..., None] * st.tint  # (K, 6, 3)
         dist = np.sqrt(dist2_k)
         fog = st.fog_max * (1.0 - np.exp(-dist / st.visibility))  # (K,)
-        col = albedo[ki] * light * gain
-        col = col * (1.0 - fog)[:, None, None] + (st.fog_rgb * gain) * fog[:, None, None]
+        col = albedo[ki] * (light * (gain * (1.0 - fog))[:, None, None])
+        col += (st.fog_rgb * gain) * fog[:, None, None]
         shaded = np.clip(np.rint(col), 0.0, 255.0)
         fixed = self._pixels(pts_k.reshape(-1, 3)).reshape(len(ki), 9, 2)
         quads = np.ascontiguousarray(fixed[:, _FACES])  # (K, 6, 4, 2)
@@ -1092,52 +1095,47 @@ class Camera:
         q = self._pixels(pts.reshape(-1, 3)).reshape(-1, 4, 2)
         span = (q.max(axis=1) - q.min(axis=1)).max(axis=1)
         role = np.concatenate([d[4] for d in dec_l])[idx]
-        front &= (span >= DECAL_LOD_PX * _SCALE) | (role != ap.PLAIN)
         f = fog[d_row]
-        col = alb * light[d_row, d_face] * gain
-        col = col * (1.0 - f)[:, None] + (st.fog_rgb * gain) * f[:, None]
-        col = np.clip(np.rint(col), 0, 255).tolist()
+        col = alb * light[d_row, d_face] * (gain * (1.0 - f))[:, None] + (st.fog_rgb * gain) * f[:, None]
+        col = np.clip(np.rint(col), 0, 255)
         night = st.preset.night
         blink = (scene.time % _BLINK) < _BLINK / 2
         flash_a = (scene.time % _FLASH) < _FLASH / 2
+        # Which lamps are lit, all at once: code 0 unlit, else 1 + index in _EMISSIVE_NAMES.
+        if flags:
+            fl = np.array(flags, dtype=np.int64).reshape(-1, 2)
+            brake = np.append(fl[:, 0] > 0, False)[owner]  # owner -1: the appended "no actor"
+            ind = np.append(fl[:, 1], 0)[owner]
+        else:
+            brake = np.zeros(len(owner), bool)
+            ind = np.zeros(len(owner), np.int64)
+        code = np.zeros(len(role), np.intp)
+        code[(role == ap.TAIL) & (brake | night)] = 1 + _EM["tail"]
+        code[(role == ap.TAIL) & brake] = 1 + _EM["brake"]
+        if night:
+            code[role == ap.HEAD] = 1 + _EM["head"]
+            code[role == ap.WINDOW_LIT] = 1 + _EM["window"]
+            code[role == ap.LAMP] = 1 + _EM["lamp"]
+        if blink:
+            code[((role == ap.IND_LEFT) & (ind < 0)) | ((role == ap.IND_RIGHT) & (ind > 0))] = 1 + _EM["indicator"]
+        code[role == (ap.BAR_A if flash_a else ap.BAR_B)] = 1 + _EM["bar_a" if flash_a else "bar_b"]
+        lit = code > 0
+        draw = front & (lit | (span >= DECAL_LOD_PX * _SCALE))
+        if not draw.any():
+            return {}
+        sel = np.flatnonzero(draw)
+        col = col[sel]
+        lit_s = lit[sel]
+        if lit_s.any():
+            fe = 0.3 * f[sel][lit_s, None]  # lamps shine through fog
+            col[lit_s] = np.rint(_EM_RGB[code[sel][lit_s] - 1] * (1 - fe) + st.fog_rgb * fe)
+        q_s = q[sel]
+        glow = lit_s & (code[sel] != 1 + _EM["window"])
+        rad = np.maximum(GLOW_MIN_RADIUS_PX * (1.4 if night else 1.0), 0.3 * span[sel] / _SCALE)
+        g = np.concatenate([q_s.mean(axis=1), np.rint(rad * _SCALE)[:, None]], axis=1).astype(np.int64)
         out: dict = {}
-        role_l, owner_l, rows_l, front_l = role.tolist(), owner.tolist(), rows_orig.tolist(), front.tolist()
-        fe = 0.3 * f  # lamps shine through fog
-        for k in range(len(idx)):
-            if not front_l[k]:
-                continue
-            rl = role_l[k]
-            name = None
-            if rl != ap.PLAIN:
-                o = owner_l[k]
-                brake, ind = flags[o] if o >= 0 else (False, 0)
-                if rl == ap.TAIL:
-                    name = "brake" if brake else ("tail" if night else None)
-                elif rl == ap.HEAD:
-                    name = "head" if night else None
-                elif rl == ap.IND_LEFT:
-                    name = "indicator" if ind < 0 and blink else None
-                elif rl == ap.IND_RIGHT:
-                    name = "indicator" if ind > 0 and blink else None
-                elif rl == ap.BAR_A:
-                    name = "bar_a" if flash_a else None
-                elif rl == ap.BAR_B:
-                    name = "bar_b" if not flash_a else None
-                elif rl in (ap.WINDOW_LIT, ap.LAMP):
-                    name = ("window" if rl == ap.WINDOW_LIT else "lamp") if night else None
-            glow = None
-            c = col[k]
-            if name is not None:
-                e = np.array(ap.EMISSIVE_RGB[name], float)
-                fk = fe[k]
-                c = np.clip(np.rint(e * (1 - fk) + st.fog_rgb * fk), 0, 255).tolist()
-                if name != "window":
-                    qq = q[k]
-                    ctr = qq.mean(axis=0)
-                    ext = float(np.abs(qq - ctr).max()) / _SCALE
-                    rad = max(GLOW_MIN_RADIUS_PX * (1.4 if night else 1.0), ext * 0.6)
-                    glow = ((int(ctr[0]), int(ctr[1])), int(round(rad * _SCALE)), c)
-            out.setdefault(rows_l[k], []).append((q[k], c, glow))
+        for r, qk, ck, gk, gl in zip(rows_orig[sel].tolist(), q_s, col.tolist(), g.tolist(), glow.tolist()):
+            out.setdefault(r, []).append((qk, ck, ((gk[0], gk[1]), gk[2], ck) if gl else None))
         return out
 
     def _lamp(self, lh: sc.LightHead, dot: float, z: float, q: list, st: _Style, dist: float) -> tuple | None:
