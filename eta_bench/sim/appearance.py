@@ -21,7 +21,7 @@ import numpy as np
 PLAIN, TAIL, HEAD, IND_LEFT, IND_RIGHT, BAR_A, BAR_B, WINDOW_LIT, LAMP = range(9)
 EMISSIVE_RGB = {
     "brake": (255, 36, 28), "tail": (190, 24, 22), "head": (255, 250, 228), "indicator": (255, 168, 0),
-    "bar_a": (255, 30, 40), "bar_b": (40, 90, 255), "window": (235, 205, 130), "lamp": (255, 236, 190),
+    "bar_a": (255, 30, 40), "bar_b": (40, 90, 255), "window": (120, 100, 66), "lamp": (255, 236, 190),
 }
 
 # Car paint: (RGB, share) after the world's fleet (white, black, grey and silver dominate).

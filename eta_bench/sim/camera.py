@@ -20,19 +20,24 @@ renderer draws lamps with a radius of at least 2 px (13 px of colour), which mak
 readable from 30 m and beyond. The 4 deg pitch keeps more rows on the road than on the sky while
 leaving overhead heads in view.
 
-Rendering is a painter's algorithm: sky/grass split at the horizon, ground polygons by layer (list
-order within a layer), then boxes, light heads and signs far-to-near by centre distance. For speed
-the static ground is packed once per ground list (all vertices in one array, transformed by one
-product per frame), culled by bounding circles against the view frustum, clipped in one
-vectorised pass where it straddles the near plane, and filled in batches of non-overlapping
-polygons of one colour (one cv2.fillPoly call each) chosen so that the picture equals one fill per
-polygon in order; all boxes, housings and posts share one feature matrix and one product. Ground
-polygons and box faces are clipped against the near plane z_cam = NEAR_PLANE before projection,
-so geometry passing under or behind the camera is drawn correctly. Box faces are shaded by a fixed
-sun direction. A light head is a dark housing centred on its lamp, with no pole (heads may hang
-over the lane, and a pole drawn there would look like an obstacle); the lit lamp is drawn on its
-face only when the face looks towards the camera. A stop sign is a grey post and a white-rimmed red
-octagon 0.75 m across, grey from behind.
+Rendering is a painter's algorithm: the preset's sky (a panorama turned with the ego's yaw) and
+grass, ground polygons by layer (list order within a layer), distance fog on the ground by image
+row, then solids far-to-near by their object's distance: every actor expands into the parts of its
+look (sim.appearance), with decals (windows, wheels, lamps) drawn on the faces they belong to, and
+the scenery's solids (sim.scenery) join them. Last come rain streaks, low-sun glare and sensor
+noise. For speed the static ground is packed once per ground list and preset (all vertices in one
+array, transformed by one product per frame), culled by bounding circles against the view frustum,
+clipped in one vectorised pass where it straddles the near plane, and filled in batches of
+non-overlapping polygons of one colour (one cv2.fillPoly call each) chosen so that the picture
+equals one fill per polygon in order; all solids share one feature matrix and one product, and
+solids or decals smaller than about a pixel are left out. Ground polygons and faces are clipped
+against the near plane z_cam = NEAR_PLANE before projection, so geometry passing under or behind
+the camera is drawn correctly. Faces are lit by the preset's ambient light and sun (sim.weather).
+A light head is a dark housing centred on its lamp, with no pole (heads may hang over the lane, and
+a pole drawn there would look like an obstacle); the lit lamp is drawn on its face only when the
+face looks towards the camera. A stop sign is a grey post and a white-rimmed red octagon 0.75 m
+across, grey from behind. Lamps are emissive: lighting leaves them alone and fog takes 30 % of its
+usual share of their light.
 """
 from __future__ import annotations
 
@@ -636,8 +641,13 @@ class Camera:
         t = np.clip(elev / 40.0, 0.0, 1.0)[:, None, None] ** 0.7
         sky = (hor * (1 - t) + top * t) * np.ones((hv, n_pan, 1))
         if p.cloudiness > 0:
-            small = rng.random((max(hv // 6, 2), n_pan // 12))
-            cl = cv2.resize(small, (n_pan, hv), interpolation=cv2.INTER_CUBIC)
+            ns = max(n_pan // 12, 4)
+            small = rng.random((max(hv // 6, 2), ns))
+            ext = np.concatenate([small[:, -2:], small, small[:, :2]], axis=1)  # periodic in azimuth
+            k = n_pan / ns
+            cl = cv2.resize(ext, (int(round((ns + 4) * k)), hv), interpolation=cv2.INTER_CUBIC)
+            o = int(round(2 * k))
+            cl = cl[:, o : o + n_pan]
             cl = np.clip((cl - (1.0 - p.cloudiness / 100.0) * 0.7) * 2.0, 0.0, 1.0)[..., None]
             cloud = np.array((236, 236, 238) if not p.night else (24, 26, 34), float)
             if p.precipitation >= 50:

@@ -302,9 +302,9 @@ def _building(solids: _Solids, rng, c, yaw, l, w, h) -> None:
     glass = np.array((60, 72, 86) if rng.random() < 0.6 else (88, 104, 120), float)
     # A shop front, and the upper floors' windows as one band.
     for f in (0, 1, 2, 3):
-        solids.decal(row, f, 0.06, 0.94, 0.3 / h, 2.6 / h, glass, ap.WINDOW_LIT if rng.random() < 0.7 else ap.PLAIN)
+        solids.decal(row, f, 0.06, 0.94, 0.3 / h, 2.6 / h, glass, ap.WINDOW_LIT if rng.random() < 0.6 else ap.PLAIN)
         if h > 7.0:
-            role = ap.WINDOW_LIT if rng.random() < 0.5 else ap.PLAIN
+            role = ap.WINDOW_LIT if rng.random() < 0.25 else ap.PLAIN
             solids.decal(row, f, 0.1, 0.9, 4.0 / h, 1.0 - 1.5 / h, glass * 1.15, role)
     solids.end(0.5 * float(np.hypot(l, w)))
 

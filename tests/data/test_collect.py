@@ -101,6 +101,11 @@ def test_collected_waypoints_match_the_logged_poses(data_dir):
 def test_manifest_and_info(data_dir):
     info = sh.read_info(data_dir)
     assert info["camera"] == CameraConfig().to_dict() and info["mask_grid"] == [8, 16]
+    from eta_bench.sim import weather as wx
+
+    assert [p["name"] for p in info["weather_presets"]] == list(wx.NAMES)
+    meta = sh.read_shard(data_dir / sh.SHARD_DIR / f"{ROUTES[0]}.npz")["meta"]
+    assert meta["weather_preset"] == wx.NAMES[meta["route"]["weather"]]
     rows, bad = sh.read_manifest(data_dir)
     assert not bad and {r["route"] for r in rows} == set(ROUTES)
     assert len({(r["route"], r["tick"]) for r in rows}) == len(rows)

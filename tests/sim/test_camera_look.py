@@ -191,9 +191,8 @@ def test_scenery_is_deterministic_per_seed_and_off_the_lanes():
     a, b, c = scenery.build(layout, 1), scenery.build(layout, 1), scenery.build(layout, 2)
     assert np.array_equal(a.rows, b.rows) and len(a.ground) == len(b.ground)
     assert not (len(a.rows) == len(c.rows) and np.allclose(a.rows, c.rows))
-    kinds = {"building": 0, "tall": 0}
-    kinds["building"] = int((a.rows[:, 5] >= 5.0).sum())
-    assert kinds["building"] >= 4 and len(a.rows) >= 40
+    buildings = int((a.rows[:, 5] >= 5.0).sum())  # solids at least 5 m tall
+    assert buildings >= 4 and len(a.rows) >= 40
     lanes = [ln for x in layout.network.graph.values() for y in x.values() for ln in y]
     for x, y, _, length, width, _, yaw in a.rows:
         cs, sn = math.cos(yaw), math.sin(yaw)
