@@ -531,6 +531,7 @@ _EXPOSURE_STEPS = (-1.0, -0.5, 0.0, 0.5, 1.0)  # frame exposure levels, in units
 _BLINK = 0.7  # [s] indicator period (on for the first half)
 _FLASH = 0.5  # [s] light-bar period: A lit in the first half, B in the second
 GLOW_MIN_RADIUS_PX = 1.2  # [px] a lit vehicle lamp is drawn at least this big
+SCENERY_SLACK = 8.0  # [m] margin of the scenery chosen for drawing, see Camera._scenery_near
 LOD_PX = 0.8  # [px] solids whose diagonal projects smaller than this are not drawn
 DECAL_LOD_PX = 1.5  # [px] plain decals spanning less than this are not drawn (lamps always are)
 _FACE_NZ = np.array([0.0, 0.0, 0.0, 0.0, 1.0, -1.0])  # vertical component of each face's normal
@@ -589,6 +590,7 @@ class Camera:
         self._styles: dict = {}
         self._looks: dict = {}  # tuple of looks -> packed parts and decals
         self._ground_list: tuple | None = None
+        self._scenery_sel: tuple | None = None
         self._hv = int(np.clip(math.ceil(cfg.horizon_v - 0.5), 0, cfg.height))
         self._f = f = cfg.focal_px
         # _pixels computes the fixed point (u - 0.5) * 2^SHIFT as x * _f16 / z + _c16.
@@ -931,6 +933,31 @@ class Camera:
         flags = [(boxes[i].brake, boxes[i].indicator) for i in sel]
         return rows, albedo, owner, (d_row, d_face, d_uv, d_alb, d_role, d_owner), flags
 
+    def _scenery_near(self, sn, eye: np.ndarray, fwd: np.ndarray):
+        """The scenery's rows (features), albedo, object ids and decals within reach of the camera,
+        kept while the camera stays within SCENERY_SLACK / 2 of where they were chosen and turns
+        less than 0.15 rad (the choice has SCENERY_SLACK [m] to spare each way)."""
+        c = self._scenery_sel
+        if c is not None and c[0] is sn and float(np.hypot(*(eye[:2] - c[1]))) < SCENERY_SLACK / 2 \
+                and float(fwd @ c[2]) > math.cos(0.15):
+            return c[3]
+        rel = sn.rows[:, :2] - eye[:2]
+        near = (np.hypot(rel[:, 0], rel[:, 1]) - sn.radius <= self.cfg.scenery_range + SCENERY_SLACK) \
+            & (rel @ fwd >= -sn.radius - SCENERY_SLACK)
+        sel = None
+        if near.any():
+            idx = np.flatnonzero(near)
+            rows = np.empty((len(idx), 8))
+            rows[:, 0] = 1.0
+            rows[:, 1:] = sn.rows[idx]
+            ent = sn.entity[idx]
+            remap = np.cumsum(near) - 1
+            dm = near[sn.decal_row]
+            sel = (rows, sn.albedo[idx], ent, int(ent.max()) + 1, remap[sn.decal_row[dm]], sn.decal_face[dm],
+                   sn.decal_uv[dm], sn.decal_albedo[dm], sn.decal_role[dm])
+        self._scenery_sel = (sn, eye[:2].copy(), fwd.copy(), sel)
+        return sel
+
     def _draw_objects(self, img: np.ndarray, pose: CameraPose, scene: sc.Scene, ego_box_id: int | None,
                       st: _Style, gain: float) -> None:
         eye, rot = pose
@@ -951,21 +978,14 @@ class Camera:
         n_act_rows = sum(len(r) for r in rows_l)
         sn = scene.scenery
         if sn is not None and len(sn.rows):
-            rel = sn.rows[:, :2] - eye[:2]
-            near = (np.hypot(rel[:, 0], rel[:, 1]) - sn.radius <= self.cfg.scenery_range) & (rel @ fwd >= -sn.radius)
-            if near.any():
-                idx = np.flatnonzero(near)
-                rows = np.empty((len(idx), 8))
-                rows[:, 0] = 1.0
-                rows[:, 1:] = sn.rows[idx]
+            sel = self._scenery_near(sn, eye, fwd)
+            if sel is not None:
+                rows, alb, ent_s, n_ent_s, d_row, d_face, d_uv, d_alb, d_role = sel
                 rows_l.append(rows)
-                alb_l.append(sn.albedo[idx])
-                ent_l.append(sn.entity[idx] + n_ent)
-                n_ent += int(sn.entity[idx].max()) + 1
-                remap = np.cumsum(near) - 1 + n_act_rows
-                dm = near[sn.decal_row]
-                dec_l.append((remap[sn.decal_row[dm]], sn.decal_face[dm], sn.decal_uv[dm], sn.decal_albedo[dm],
-                              sn.decal_role[dm], np.full(int(dm.sum()), -1)))
+                alb_l.append(alb)
+                ent_l.append(ent_s + n_ent)
+                n_ent += n_ent_s
+                dec_l.append((d_row + n_act_rows, d_face, d_uv, d_alb, d_role, np.full(len(d_row), -1)))
         n_solid = sum(len(r) for r in rows_l)
         lights, signs = scene.lights, scene.signs
         extra = []
