@@ -72,7 +72,7 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
     for _ in range(40):
         cam_env.tick([0.3, 0.0])
 
-    def camera_ms(preset) -> float:
+    def camera_ms(preset, clock=time.perf_counter) -> float:
         """The frame of tick 40 (street, scenery and traffic in view) rendered again and again."""
         env = cam_env
         scene = env.world.scene()
@@ -80,12 +80,12 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
         ego_box = len(scene.boxes) - 1  # the ego's own box, which the camera sits in
         args = (float(e.position[0]), float(e.position[1]), float(e.heading))
         env.camera.render(scene, *args, ego_box_id=ego_box, weather=preset)  # the preset's tables
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(ticks):
             env.camera.render(scene, *args, ego_box_id=ego_box, weather=preset)
-        return 1000.0 * (time.perf_counter() - t0) / ticks
+        return 1000.0 * (clock() - t0) / ticks
 
-    def highway_render_ms() -> float:
+    def highway_render_ms(clock=time.perf_counter) -> float:
         env = _typical_env(route_type)
         for _ in range(40):
             env.tick([0.3, 0.0])
@@ -94,10 +94,10 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
         env.render_mode = "rgb_array"
         AbstractEnv.render(env)  # creates highway-env's viewer
         n = max(ticks // 4, 25)
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(n):
             img = AbstractEnv.render(env)
-        ms = 1000.0 * (time.perf_counter() - t0) / n
+        ms = 1000.0 * (clock() - t0) / n
         env.close()
         assert img is not None and img.shape[:2] == (cam.height, cam.width)
         return ms
@@ -107,6 +107,9 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
     route_preset = cam_env.weather
     c = min(camera_ms(route_preset) for _ in range(3))
     hr = min(highway_render_ms() for _ in range(3))
+    # CPU time of this process too: on a shared machine wall time also counts other jobs' turns.
+    c_cpu = min(camera_ms(route_preset, time.process_time) for _ in range(3))
+    hr_cpu = min(highway_render_ms(time.process_time) for _ in range(3))
     by_preset = {p.name: round(min(camera_ms(p) for _ in range(2)), 3) for p in wx.PRESETS}
     worst = max(by_preset, key=by_preset.get)
     env = _typical_env(route_type)
@@ -120,6 +123,9 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
         "camera_ms": round(c, 3),
         "highway_env_render_ms": round(hr, 3),
         "camera_speedup_vs_highway_env_render": round(hr / c, 2),
+        "camera_cpu_ms": round(c_cpu, 3),
+        "highway_env_render_cpu_ms": round(hr_cpu, 3),
+        "camera_cpu_speedup_vs_highway_env_render": round(hr_cpu / c_cpu, 2),
         "camera_weather": route_preset.name,
         "camera_ms_by_weather": by_preset,
         "camera_speedup_worst_weather": [worst, round(hr / by_preset[worst], 2)],
