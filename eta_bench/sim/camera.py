@@ -906,20 +906,22 @@ class Camera:
         if not looks:
             return None
         key = tuple(map(id, looks))
-        packed = self._looks.get(key)
+        hit = self._looks.get(key)  # (looks, packed): holding the looks keeps their ids unique
+        packed = hit[1] if hit is not None else None
         if packed is None:
             if len(self._looks) > 256:
                 self._looks.clear()
             counts = np.array([len(lk.parts) for lk in looks])
             first = np.cumsum(counts) - counts
             dcounts = [len(lk.decal_part) for lk in looks]
-            packed = self._looks[key] = (
+            packed = (
                 np.concatenate([lk.parts for lk in looks]), np.concatenate([lk.albedo for lk in looks]),
                 np.repeat(np.arange(len(looks)), counts), counts,
                 np.concatenate([lk.decal_part + f for lk, f in zip(looks, first.tolist())]),
                 np.concatenate([lk.decal_face for lk in looks]), np.concatenate([lk.decal_uv for lk in looks]),
                 np.concatenate([lk.decal_albedo for lk in looks]), np.concatenate([lk.decal_role for lk in looks]),
                 np.repeat(np.arange(len(looks)), dcounts))
+            self._looks[key] = (tuple(looks), packed)
         parts, albedo, owner, counts, d_row, d_face, d_uv, d_alb, d_role, d_owner = packed
         pose = np.array([(boxes[i].x, boxes[i].y, boxes[i].yaw) for i in sel])
         c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
