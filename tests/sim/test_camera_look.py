@@ -322,4 +322,6 @@ def test_colour_only_classifier_cannot_read_the_kind():
     kinds = {k for k, _, _ in samples}
     assert {"vehicle", "pedestrian", "cone"} <= kinds and len(samples) >= 300
     acc, balanced, _ = nearest_centroid_accuracy(samples)
-    assert acc <= 0.60
+    # Moving cars are over half of the views, so a rule that always says "vehicle" would be right
+    # that often: the mean recall over kinds is held too (0.82 with one flat colour per kind).
+    assert acc <= 0.60 and balanced <= 0.50
