@@ -489,8 +489,10 @@ BRAKE_DECEL = 1.0  # [m/s2] deceleration above which a vehicle's brake lights sh
 
 def _indicator(actor) -> int:
     """-1 / +1 while a traffic car changes lane to its left / right or drives a turning arc."""
+    if not hasattr(actor, "target_lane_index"):  # props and walkers have no indicators to set
+        return 0
     lane_index = getattr(actor, "lane_index", None)
-    target = getattr(actor, "target_lane_index", None)
+    target = actor.target_lane_index
     road = getattr(actor, "road", None)
     if lane_index is None or road is None:
         return 0

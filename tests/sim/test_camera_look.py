@@ -325,3 +325,23 @@ def test_colour_only_classifier_cannot_read_the_kind():
     # Moving cars are over half of the views, so a rule that always says "vehicle" would be right
     # that often: the mean recall over kinds is held too (0.82 with one flat colour per kind).
     assert acc <= 0.60 and balanced <= 0.50
+
+
+def test_indicator_of_a_lane_change_blinks_on_its_side():
+    env = make_type_env("SequentialLaneChange", seed=3)
+    env.reset(seed=3)
+    w = env.world
+    car = next(v for v in w.road.vehicles if v is not w.ego and v.lane_index[2] == 1)
+    car.target_lane_index = ("a", "b", 2)  # lane 2 lies to the right of lane 1
+    assert next(b for b in w.scene().boxes if b.actor_id == car.actor_id).indicator == 1
+    car.target_lane_index = ("a", "b", 0)
+    assert next(b for b in w.scene().boxes if b.actor_id == car.actor_id).indicator == -1
+    car.target_lane_index = car.lane_index
+    assert next(b for b in w.scene().boxes if b.actor_id == car.actor_id).indicator == 0
+    # Drawn: amber on the rear right corner in the first half of the blink period only.
+    base, _ = street()
+    amber = ap.EMISSIVE_RGB["indicator"]
+    box = dataclasses.replace(_car_ahead(8.0), indicator=1)
+    lit = [int(near(Camera().render(dataclasses.replace(base, boxes=[box], time=t), 0.0, 0.0, 0.0), amber, 40)
+                .sum()) for t in (0.1, 0.5)]
+    assert lit[0] >= 2 and lit[1] == 0
