@@ -1029,7 +1029,7 @@ class Camera:
         keep &= (pts_c[:, :8] @ self._planes[:4].T).min(axis=1).max(axis=1) <= 0.0
         # Level of detail: rows smaller than about a pixel are left out.
         size = np.sqrt(a[:, 4] ** 2 + a[:, 5] ** 2 + a[:, 6] ** 2)
-        keep &= self._f * size >= LOD_PX * np.maximum(cz.mean(axis=1), NEAR_PLANE)
+        keep &= self._f * size >= LOD_PX * np.maximum(cz.sum(axis=1) * 0.125, NEAR_PLANE)
         if not keep.any():
             return
         ki = np.flatnonzero(keep)
@@ -1164,7 +1164,7 @@ class Camera:
         q_s = q[sel]
         glow = lit_s & (code[sel] != 1 + _EM["window"])
         rad = np.maximum(GLOW_MIN_RADIUS_PX * (1.4 if night else 1.0), 0.3 * span[sel] / _SCALE)
-        g = np.concatenate([q_s.mean(axis=1), np.rint(rad * _SCALE)[:, None]], axis=1).astype(np.int64)
+        g = np.concatenate([q_s.sum(axis=1) * 0.25, np.rint(rad * _SCALE)[:, None]], axis=1).astype(np.int64)
         out: dict = {}
         for r, qk, ck, gk, gl in zip(rows_orig[sel].tolist(), q_s, col.tolist(), g.tolist(), glow.tolist()):
             out.setdefault(r, []).append((qk, ck, ((gk[0], gk[1]), gk[2], ck) if gl else None))
