@@ -533,6 +533,7 @@ _FLASH = 0.5  # [s] light-bar period: A lit in the first half, B in the second
 GLOW_MIN_RADIUS_PX = 1.2  # [px] a lit vehicle lamp is drawn at least this big
 SCENERY_SLACK = 8.0  # [m] margin of the scenery chosen for drawing, see Camera._scenery_near
 LOD_PX = 0.8  # [px] solids whose diagonal projects smaller than this are not drawn
+FACE_LOD_PX2 = 0.5  # [px2] faces smaller than this are not drawn
 DECAL_LOD_PX = 1.5  # [px] plain decals spanning less than this are not drawn (lamps always are)
 _FACE_NZ = np.array([0.0, 0.0, 0.0, 0.0, 1.0, -1.0])  # vertical component of each face's normal
 _EMISSIVE_NAMES = tuple(ap.EMISSIVE_RGB)
@@ -1056,8 +1057,15 @@ class Camera:
         first = np.zeros(int(ent.max()) + 1, np.intp)
         first[ent[::-1]] = np.arange(nr)[::-1]
         order = ki[np.lexsort((ki, -dist2[first[ent[ki]]]))].tolist()
-        all_front = (pts_k[:, :8, 2].min(axis=1) >= NEAR_PLANE).tolist()
-        vis_l, col_l, at_l = vis_k.tolist(), shaded.tolist(), at.tolist()
+        all_front = (pts_k[:, :8, 2].min(axis=1) >= NEAR_PLANE).tolist()  # as front_k below
+        # Faces smaller than FACE_LOD_PX2 are left out (slivers of far sides; rows cut by the near
+        # plane keep theirs, their quads are not the drawn ones).
+        d1 = (quads[:, :, 2] - quads[:, :, 0]).astype(np.float64)  # float: int32 products overflow
+        d2 = (quads[:, :, 3] - quads[:, :, 1]).astype(np.float64)
+        area2 = np.abs(d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0])  # twice the area [1/256 px2]
+        front_k = pts_k[:, :8, 2].min(axis=1) >= NEAR_PLANE
+        draw_faces = vis_k & ((area2 >= 2 * FACE_LOD_PX2 * _SCALE * _SCALE) | ~front_k[:, None])
+        vis_l, col_l, at_l = draw_faces.tolist(), shaded.tolist(), at.tolist()
         lamp_q = fixed[:, 8].tolist()
         corners = None
         fill = cv2.fillConvexPoly
