@@ -17,6 +17,7 @@ DEVIATION_M = 30.0  # [m] hard route deviation
 DEVIATION_SOFT_M = 15.0  # [m]
 DEVIATION_SOFT_SHARE = 0.30  # share of the route driven beyond the soft distance
 OFF_LANE_MARGIN = 0.5  # [m] beyond the lane half-width
+WRONG_WAY_ANGLE = np.radians(120.0)  # [rad] heading this far from a lane's is against it (CARLA's)
 REACHED_RC = 99.0  # [%]
 REACHED_DIST = 10.0  # [m] to the last route point
 STOP_ZONE_BEFORE = 6.0  # [m] stop-sign zone before the line (ego front bumper)
@@ -209,8 +210,11 @@ class EventMonitor:
             lane = net.get_lane(li)
             s, lat = lane.local_coordinates(ego.position)
             if -1.0 <= s <= lane.length + 1.0 and abs(lat) <= lane.width_at(s) / 2 + OFF_LANE_MARGIN:
-                off = False
-                break
+                # Against the lane's direction is off too, except where the oncoming lane is the task.
+                turn = (ego.heading - lane.heading_at(s) + np.pi) % (2 * np.pi) - np.pi
+                if self.w.two_ways or abs(turn) <= WRONG_WAY_ANGLE:
+                    off = False
+                    break
         self.off_route = off
 
     def _emergency(self) -> None:
