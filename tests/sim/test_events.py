@@ -51,7 +51,12 @@ def test_clean_drive_reaches_without_events():
     log = drive(make(scene()), lambda env: 10.0)
     assert log.termination == Termination.REACHED
     assert kinds(log) == []
-    assert log.trace["progress"][-1] == pytest.approx(log.route_length, abs=1.0)
+    # Reached by the rule (RC > 99 %, within 10 m of the end), not earlier: the last tick's
+    # position is within 10 m of the route's end and the tick before had passed 99 % less the
+    # 0.5 m one tick drives. (The last progress is set to the full length once reached.)
+    end = np.array([200.0 - 5.0, 0.0])
+    assert np.hypot(log.trace["x"][-1] - end[0], log.trace["y"][-1] - end[1]) < 10.0
+    assert log.trace["progress"][-2] >= 0.99 * log.route_length - 1.0
 
 
 def _light(state):

@@ -1,0 +1,401 @@
+"""Bench2Drive's event rules at their edges, on small hand-built worlds (scoring.md).
+
+Most tests place the ego by hand, tick by tick, and ask the event monitor what it saw, so that
+a rule's limit (5 s, 5 m, 0.1 m/s, 99 %, 10 m, the stop zone, lane margins) can be met exactly;
+the driving ones step the real env. None depends on a suite route's geometry.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eta_bench.record import DT, EventKind, Termination
+from eta_bench.sim import events as E
+from eta_bench.sim import roads
+from eta_bench.sim.env import EtaEnv
+from eta_bench.sim.events import EventMonitor
+from eta_bench.sim.world import Leg, RouteSpec, World
+
+LANE = ("a", "b", 0)
+LANE1 = ("a", "b", 1)
+ONCOMING = ("b", "a", 0)
+
+
+class Probe:
+    """A world with background traffic off and its event monitor; `at` puts the ego somewhere,
+    advances the clock one tick and runs the monitor as the env does after a physics tick."""
+
+    def __init__(self, layout=None, legs=None, extra=None, two_ways=False):
+        layout = layout or roads.straight_road(400.0, 1)
+        w = World(layout, np.random.RandomState(0))
+        w.background.enabled = False
+        w.set_route(legs or [Leg(LANE, 0.0, 100.0)])
+        w.spawn_ego()
+        w.two_ways = two_ways
+        if extra:
+            extra(w)
+        self.w = w
+        self.m = EventMonitor(w)
+
+    def at(self, x, y=0.0, speed=10.0, heading=None, t=None):
+        w, ego = self.w, self.w.ego
+        ego.position = np.array([x, y], dtype=float)
+        ego.speed = float(speed)
+        if heading is not None:
+            ego.heading = float(heading)
+        w.time = w.time + DT if t is None else float(t)
+        w.tick += 1
+        return self.m.update()
+
+    def walk(self, x0, x1, step=0.5, **kw):
+        """Move along x from x0 to x1 (inclusive) in `step` metres; stops at a termination."""
+        for x in np.arange(x0, x1 + 1e-9, step):
+            term = self.at(x, **kw)
+            if term is not None:
+                return term
+        return None
+
+    def kinds(self):
+        return [e.kind for e in self.m.events]
+
+    @property
+    def half(self) -> float:
+        return self.w.ego.LENGTH / 2
+
+
+# --- traffic lights -------------------------------------------------------------------------
+
+def _light(state, lane=LANE, line=50.0):
+    def extra(w):
+        w.add_light([(lane, line)], state_override=state if callable(state) else (lambda t: state))
+    return extra
+
+
+@pytest.mark.parametrize("state, expected", [
+    ("red", [EventKind.RED_LIGHT]), ("yellow", []), ("green", [])])
+def test_only_red_counts_not_yellow(state, expected):
+    p = Probe(extra=_light(state))
+    p.walk(0.0, 80.0)
+    assert p.kinds() == expected
+
+
+def test_the_rear_crossing_decides_not_the_front():
+    # The light turns red when the front is past the line but the rear is not: still an infraction.
+    p = Probe(extra=_light(lambda t: "red" if t >= 1.0 else "green"))
+    p.at(50.0 + 0.5, t=0.5)  # front past the line, rear 2 m before it (green)
+    p.at(50.0 + p.half - 0.2, t=1.0)  # red now, rear 0.2 m before the line
+    assert p.kinds() == []
+    p.at(50.0 + p.half + 0.2, t=1.05)  # the rear crosses on red
+    assert p.kinds() == [EventKind.RED_LIGHT]
+
+
+def test_a_light_that_turns_red_after_the_rear_crossed_is_no_infraction():
+    p = Probe(extra=_light(lambda t: "yellow" if t < 1.0 else "red"))
+    p.at(50.0 + p.half - 0.2, t=0.9)
+    p.at(50.0 + p.half + 0.2, t=0.95)  # rear crosses on yellow
+    p.walk(60.0, 80.0)  # red from here on, well past the line
+    assert p.kinds() == []
+
+
+def test_one_red_light_counts_once():
+    p = Probe(extra=_light("red"))
+    p.walk(0.0, 95.0)
+    assert p.kinds() == [EventKind.RED_LIGHT]
+
+
+def test_the_red_light_of_another_lane_is_not_the_egos():
+    # Two lanes; lane 1's light is red, lane 0's has none: driving in lane 0 is fine...
+    p = Probe(roads.straight_road(400.0, 2), extra=_light("red", lane=LANE1))
+    p.walk(0.0, 80.0)
+    assert p.kinds() == []
+    # ...and in lane 1 (3.5 m to the right) the same light is the ego's.
+    q = Probe(roads.straight_road(400.0, 2), [Leg(LANE1, 0.0, 100.0)], extra=_light("red", lane=LANE1))
+    q.walk(0.0, 80.0, y=roads.LANE_WIDTH)
+    assert q.kinds() == [EventKind.RED_LIGHT]
+
+
+def test_the_red_light_of_the_oncoming_direction_is_not_the_egos():
+    # The oncoming lane's stop line lies across the ego's path in x, but for the other direction.
+    road = roads.straight_road(400.0, 1, n_back=1)
+    p = Probe(road, extra=_light("red", lane=ONCOMING, line=400.0 - 50.0))
+    p.walk(0.0, 80.0)
+    assert p.kinds() == []
+
+
+def _junction_route(w, from_arm=0, to_arm=2):
+    jn = w.layout.junctions[0]
+    a, c, x = jn.approaches[from_arm], jn.connectors[(from_arm, to_arm)], jn.exits[to_arm]
+    la, lc = w.layout.lane(a), w.layout.lane(c)
+    return [Leg(a, 0.0, la.length), Leg(c, 0.0, lc.length), Leg(x, 0.0, 30.0)]
+
+
+class JunctionProbe(Probe):
+    def __init__(self, extra=None, from_arm=0, to_arm=2):
+        layout = roads.junction(60.0)
+        w0 = World(layout, np.random.RandomState(0))
+        super().__init__(layout, _junction_route(w0, from_arm, to_arm), extra)
+
+    def follow(self, s0=0.0, s1=None, step=0.5, lateral=0.0, **kw):
+        """Drive along the route's own points from s0 to s1 [m] with the route's heading."""
+        r = self.w.route
+        s1 = r.length if s1 is None else s1
+        for s in np.arange(s0, s1 + 1e-9, step):
+            i = min(int(s), len(r.forward) - 1)
+            f = r.forward[i]
+            p = r.point_at(s) + lateral * np.array([-f[1], f[0]])
+            term = self.at(*p, heading=float(np.arctan2(f[1], f[0])), **kw)
+            if term is not None:
+                return term
+        return None
+
+
+def test_a_red_light_of_the_crossing_road_is_not_the_egos():
+    # Straight through a four-way crossing from the east arm: the south arm's light is red,
+    # the ego's own is green.
+    def extra(w):
+        jn = w.layout.junctions[0]
+        for arm, st in ((0, "green"), (1, "red")):
+            lane = jn.approaches[arm]
+            w.add_light([(lane, w.layout.lane(lane).length)], state_override=lambda t, st=st: st)
+
+    p = JunctionProbe(extra)
+    assert p.follow() == Termination.REACHED
+    assert p.kinds() == []
+    # The same drive with the ego's own light red is one infraction.
+    def own_red(w):
+        lane = w.layout.junctions[0].approaches[0]
+        w.add_light([(lane, w.layout.lane(lane).length)], state_override=lambda t: "red")
+
+    q = JunctionProbe(own_red)
+    q.follow()
+    assert q.kinds() == [EventKind.RED_LIGHT]
+
+
+# --- collisions: de-duplication ---------------------------------------------------------------
+
+def _parked(w, x=30.0):
+    return w.add_prop_on_lane("parked", LANE, x)
+
+
+def test_the_same_actor_within_5_s_counts_once_and_after_5_s_again():
+    for gap, n in ((4.9, 1), (5.1, 2)):
+        p = Probe()
+        car = _parked(p.w)
+        p.at(30.0, t=1.0)  # contact
+        p.at(10.0, t=1.5)  # apart
+        car.position = np.array([60.0, 0.0])  # the same actor, 30 m further on
+        p.at(60.0, t=1.0 + gap)
+        assert p.kinds() == [EventKind.COLLISION_VEHICLE] * n, gap
+
+
+def test_a_collision_within_5_m_of_the_last_counts_once():
+    for dx, n in ((4.9, 1), (5.1, 2)):
+        p = Probe()
+        _parked(p.w, 30.0)
+        _parked(p.w, 30.0 + dx)  # another actor
+        p.at(30.0 - 4.0, t=1.0)  # touches the first only (its rear half)
+        assert p.kinds() == [EventKind.COLLISION_VEHICLE]
+        p.at(30.0 - 4.0 + dx, t=1.5)  # now only the second, dx further on
+        assert len(p.m.events) == n, dx
+
+
+def test_a_standing_ego_is_not_at_fault_a_moving_one_is():
+    for speed, n in ((0.09, 0), (0.11, 1)):
+        p = Probe()
+        _parked(p.w)
+        p.at(30.0, speed=speed)
+        assert len(p.m.events) == n, speed
+
+
+def test_collision_kinds_follow_the_other_actor():
+    cases = [("pedestrian", EventKind.COLLISION_PEDESTRIAN), ("bicycle", EventKind.COLLISION_VEHICLE),
+             ("vehicle", EventKind.COLLISION_VEHICLE), ("cone", EventKind.COLLISION_LAYOUT),
+             ("debris", EventKind.COLLISION_LAYOUT), ("door", EventKind.COLLISION_VEHICLE),
+             ("accident", EventKind.COLLISION_VEHICLE), ("parked", EventKind.COLLISION_VEHICLE)]
+    for kind, expected in cases:
+        p = Probe()
+        if kind in ("pedestrian", "bicycle", "vehicle"):
+            p.w.add_walker([[30.0, 0.0], [30.0, 0.1]], 0.0, kind)
+        else:
+            p.w.add_prop_on_lane(kind, LANE, 30.0)
+        p.at(30.0)
+        assert p.kinds() == [expected], kind
+        assert p.m.events[0].other_kind == kind
+
+
+# --- collisions with moving actors, in the real env --------------------------------------------
+
+def _scene(extra, length=300.0, start=5.0, v0=0.0):
+    def build(params, rng):
+        w = World(roads.straight_road(length, 1, 0, 13.9), rng)
+        w.background.enabled = False
+        w.set_route([Leg(LANE, start, length - 5.0)])
+        w.spawn_ego(speed=v0)
+        extra(w)
+        return w
+    return build
+
+
+def _drive(build, speed, max_ticks=3000):
+    env = EtaEnv(RouteSpec("t", "Test"), build)
+    env.reset(seed=0)
+    while env.termination is None and env.world.tick < max_ticks:
+        env.tick([np.clip((speed - env.world.ego.speed) / 2.0, -1.0, 1.0), 0.0])
+    return env.episode_log("test")
+
+
+def test_running_into_a_slower_moving_car_is_one_vehicle_collision():
+    seen = {}
+
+    def extra(w):
+        seen["car"] = w.add_car(LANE, 40.0, 3.0, target_speed=3.0)
+
+    log = _drive(_scene(extra, v0=10.0), 10.0)
+    hits = [e for e in log.events if e.kind == EventKind.COLLISION_VEHICLE]
+    assert len(hits) == 1 and hits[0].other_kind == "vehicle"
+    assert hits[0].other_id == seen["car"].actor_id
+    assert log.termination == Termination.REACHED
+
+
+def test_a_crossing_bicycle_hit_is_a_vehicle_collision():
+    def extra(w):
+        # Starts across the lane when the ego is 20 m short of its path, 4 m/s, 12 m to go.
+        w.add_walker([[80.0, 6.0], [80.0, -6.0]], 4.0, "bicycle", trigger=60.0)
+
+    log = _drive(_scene(extra, v0=8.0), 8.0)
+    hits = [e for e in log.events if e.kind == EventKind.COLLISION_VEHICLE]
+    assert len(hits) == 1 and hits[0].other_kind == "bicycle"
+    assert 80.0 - 6.0 < hits[0].x < 80.0 + 3.0
+
+
+# --- route reached: RC > 99 % and within 10 m of the last point -------------------------------
+
+def test_99_percent_exactly_is_not_reached_just_over_is():
+    p = Probe(legs=[Leg(LANE, 0.0, 100.0)])
+    assert p.walk(0.0, 99.5, step=0.5) is None  # passed point 99: RC = 99.0, not > 99
+    assert p.m.progress == 99.0
+    assert p.at(100.1) == Termination.REACHED
+    assert p.m.progress == 100.0
+
+
+def test_over_99_percent_but_more_than_10_m_from_the_end_is_not_reached():
+    # A 1200 m route: 99 % is 1188 m, still 12 m from the end.
+    p = Probe(roads.straight_road(1300.0, 1), [Leg(LANE, 0.0, 1200.0)])
+    assert p.walk(0.5, 1189.5, step=1.0) is None  # RC 99.08 %, 10.5 m to go
+    assert 100.0 * p.m.progress / p.w.route.length > 99.0
+    assert p.at(1190.5) == Termination.REACHED  # 9.5 m to go
+
+
+def test_the_10_m_distance_limit():
+    # Route points passed with the ego 9.95 m / 10.05 m to the side of the end point.
+    for lateral, reached in ((9.95, True), (10.05, False)):
+        p = Probe(roads.straight_road(400.0, 4), [Leg(LANE, 0.0, 100.0)])
+        assert p.walk(0.5, 99.5, step=0.5, y=lateral) is None
+        term = p.at(100.05, y=lateral)  # the last point passed, 0.05 m beyond it
+        assert (term == Termination.REACHED) == reached, lateral
+
+
+def test_a_clean_drive_ends_at_the_route_end_not_before():
+    log = _drive(_scene(lambda w: None, length=200.0), 10.0)
+    assert log.termination == Termination.REACHED
+    end = np.array([200.0 - 5.0, 0.0])
+    last = np.array([log.trace["x"][-1], log.trace["y"][-1]])
+    assert np.linalg.norm(last - end) < 10.0
+    assert log.trace["progress"][-2] > 0.99 * log.route_length - 1.0
+
+
+# --- stop signs: the zone is 6 m before to 1 m past the line, for the ego's front -------------
+
+def _stop_at(p, front_s, speed):
+    """Roll in at 5 m/s, stand at `front_s` (ego front, lane s) at `speed`, then drive on."""
+    for s in np.arange(30.0, front_s, 0.25):
+        p.at(s - p.half, speed=5.0)
+    for _ in range(10):
+        p.at(front_s - p.half, speed=speed)
+    p.walk(front_s - p.half, 90.0, speed=5.0)
+
+
+@pytest.mark.parametrize("front_s, speed, ran", [
+    (60.0 - 5.9, 0.0, False),  # inside the zone's near end
+    (60.0 - 6.1, 0.0, True),  # stopped short of the zone, then rolled through it
+    (60.0 + 0.9, 0.0, False),  # stopped a little past the line, still inside
+    (60.0 - 2.0, 0.09, False),  # below 0.1 m/s counts as stopped
+    (60.0 - 2.0, 0.11, True),  # crawling is not stopping
+])
+def test_stop_sign_zone_limits(front_s, speed, ran):
+    p = Probe(extra=lambda w: w.add_stop_sign(LANE, 60.0))
+    _stop_at(p, front_s, speed)
+    assert p.kinds() == ([EventKind.STOP_SIGN] if ran else [])
+
+
+def test_stopping_past_the_zone_is_running_the_stop():
+    p = Probe(extra=lambda w: w.add_stop_sign(LANE, 60.0))
+    _stop_at(p, 60.0 + 1.1, 0.0)
+    assert p.kinds() == [EventKind.STOP_SIGN]
+
+
+def test_the_stop_sign_of_another_lane_is_not_the_egos():
+    p = Probe(roads.straight_road(400.0, 2), extra=lambda w: w.add_stop_sign(LANE1, 60.0))
+    p.walk(0.0, 90.0, speed=5.0)
+    assert p.kinds() == []
+
+
+def test_leaving_the_zone_sideways_before_the_line_is_no_infraction():
+    p = Probe(roads.straight_road(400.0, 2), extra=lambda w: w.add_stop_sign(LANE, 60.0))
+    for s in np.arange(40.0, 57.0, 0.5):  # into the zone (front at 54..57)
+        p.at(s - p.half, speed=5.0)
+    p.at(57.0 - p.half, y=roads.LANE_WIDTH, speed=5.0)  # over into lane 1, short of the line
+    p.walk(57.0 - p.half, 90.0, y=roads.LANE_WIDTH, speed=5.0)
+    assert p.kinds() == []
+
+
+# --- outside the route lanes ------------------------------------------------------------------
+
+def _off(p, *pos, **kw):
+    p.at(*pos, **kw)
+    return p.m.off_route
+
+
+def test_lane_margin_is_half_width_plus_half_a_metre():
+    edge = roads.LANE_WIDTH / 2 + E.OFF_LANE_MARGIN
+    for lateral, off in ((edge - 0.05, False), (edge + 0.05, True), (-(edge - 0.05), False),
+                         (-(edge + 0.05), True)):
+        p = Probe()
+        assert _off(p, 20.0, lateral) == off, lateral
+
+
+def test_every_lane_of_the_route_road_counts_as_route_lane():
+    p = Probe(roads.straight_road(400.0, 3))
+    assert _off(p, 20.0, 2 * roads.LANE_WIDTH) is False  # two lanes to the right, same road
+
+
+def test_off_route_is_not_checked_inside_a_junction_and_is_outside_it():
+    p = JunctionProbe()
+    jn = p.w.layout.junctions[0]
+    r = jn.radius
+    # Inside the box, far from the connector: not off (lanes are not checked in junctions).
+    assert _off(p, r - 0.1, -(r - 0.1), heading=np.pi) is False
+    # Just outside the box, beside the route's lanes: off.
+    q = JunctionProbe()
+    assert _off(q, r - 1.0, -(r + 0.3), heading=np.pi) is True
+    # On the route's own approach lane outside the box: not off.
+    a = q.w.layout.lane(jn.approaches[0])
+    assert _off(q, *a.position(a.length - 5.0, 0.0), heading=np.pi) is False
+
+
+def test_the_oncoming_lane_is_off_route_except_in_two_ways_scenarios():
+    road = roads.straight_road(400.0, 1, n_back=1)
+    assert _off(Probe(road), 20.0, -roads.LANE_WIDTH) is True
+    road = roads.straight_road(400.0, 1, n_back=1)
+    assert _off(Probe(road, two_ways=True), 20.0, -roads.LANE_WIDTH) is False
+
+
+def test_driving_against_the_route_lanes_direction_is_off_route():
+    # Turned around in its own lane: against the lane's direction (scoring.md's off-lane rule).
+    p = Probe(roads.straight_road(400.0, 1, n_back=1))
+    assert _off(p, 20.0, 0.0, heading=0.0) is False
+    assert _off(p, 20.5, 0.0, heading=np.pi) is True
+    assert _off(p, 21.0, 0.0, heading=np.radians(100.0)) is False  # across, not against
+    # In a TwoWays scenario the oncoming lane is the task: no direction check.
+    q = Probe(roads.straight_road(400.0, 1, n_back=1), two_ways=True)
+    assert _off(q, 20.0, -roads.LANE_WIDTH, heading=0.0) is False
