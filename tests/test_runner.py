@@ -97,46 +97,96 @@ def _cli(*args, **kw):
                           text=True, cwd=ROOT, **kw)
 
 
-def test_sigkill_then_resume_gives_one_record_each_and_the_same_scores(tmp_path):
-    base = ["run", "--agent", "cruise", "--suite", "smoke", "--seeds", "2", "--quiet"]
-    ref = _cli(*base, "--out", str(tmp_path / "ref"))
+COUNTING_AGENT = str(ROOT / "tests" / "resume_agent.py")
+KILL_ROUTES = ("0001", "0046", "0146", "0196")  # smoke: short routes, a few seconds each
+
+
+def _resets(path) -> list[str]:
+    """Route ids the counting agent was reset for, in order (one line per reset)."""
+    return [line.split()[0] for line in Path(path).read_text().splitlines()] if Path(path).exists() else []
+
+
+def _wait_for(cond, what, proc, timeout=120.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        assert proc.poll() is None, f"the run ended before {what}"
+        time.sleep(0.05)
+    raise AssertionError(f"no {what} within {timeout:.0f} s")
+
+
+def _n_records(path) -> int:
+    try:
+        return len(load_results(path)["_checkpoint"]["records"])
+    except Exception:  # not written yet
+        return 0
+
+
+def _fingerprints(out) -> dict:
+    from eta_bench.runner import load_log
+
+    return {p.name: load_log(p).fingerprint() for p in sorted((Path(out) / "logs").glob("*.json.gz"))}
+
+
+@pytest.mark.slow
+def test_sigkill_then_resume_drives_only_the_unfinished_routes(tmp_path):
+    base = ["run", "--agent", COUNTING_AGENT, "--suite", "smoke", "--routes", ",".join(KILL_ROUTES),
+            "--workers", "2", "--quiet"]
+    ref = _cli(*base, "--out", str(tmp_path / "ref"), env={**os.environ, "ETA_TEST_RESETS": str(tmp_path / "ref.txt")})
     assert ref.returncode == 0, ref.stderr
     reference = _records_by_key(tmp_path / "ref" / "results.json")
-    for delay in (1.0, 2.5):
-        out = tmp_path / f"killed_{delay}"
-        p = subprocess.Popen([sys.executable, "-m", "eta_bench.cli", *base, "--out", str(out),
-                              "--workers", "2"], cwd=ROOT, start_new_session=True,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(delay)
+    assert len(reference) == len(KILL_ROUTES)
+
+    out, killed_log = tmp_path / "killed", tmp_path / "killed.txt"
+    # Each worker drives one route, then stops at its next reset: 2 records on disk, 2 to go.
+    p = subprocess.Popen([sys.executable, "-m", "eta_bench.cli", *base, "--out", str(out)], cwd=ROOT,
+                         start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         env={**os.environ, "ETA_TEST_RESETS": str(killed_log), "ETA_TEST_HOLD": "1"})
+    try:
+        _wait_for(lambda: _n_records(out / "results.json") == 2 and len(_resets(killed_log)) == 4,
+                  "2 records and 4 resets", p)
+    finally:
         os.killpg(p.pid, signal.SIGKILL)  # the runner and its workers, at once
         p.wait()
-        res = _cli(*base, "--out", str(out), "--resume")
-        assert res.returncode == 0, res.stderr
-        data = load_results(out / "results.json")
-        keys = [record_key(r) for r in data["_checkpoint"]["records"]]
-        assert len(keys) == len(set(keys)) == 10
-        got = _records_by_key(out / "results.json")
-        assert got.keys() == reference.keys()
-        for k in got:
-            assert _scores(got[k]) == _scores(reference[k])
-        assert not list(out.glob("*.tmp")) and not list(out.glob("**/*.tmp"))
+    partial = load_results(out / "results.json")  # whole and valid after the kill
+    finished = {r["route_id"].split("_")[1] for r in partial["_checkpoint"]["records"]}
+    assert len(finished) == 2 and partial["_checkpoint"]["progress"] == [2, len(KILL_ROUTES)]
+
+    resumed_log = tmp_path / "resumed.txt"
+    res = _cli(*base, "--out", str(out), "--resume", env={**os.environ, "ETA_TEST_RESETS": str(resumed_log)})
+    assert res.returncode == 0, res.stderr
+    again = _resets(resumed_log)
+    # Finished routes are not driven again; each unfinished one exactly once.
+    assert sorted(again) == sorted(set(KILL_ROUTES) - finished)
+    got = _records_by_key(out / "results.json")
+    assert got.keys() == reference.keys()
+    for k in got:
+        assert _scores(got[k]) == _scores(reference[k])
+    assert _fingerprints(out) == _fingerprints(tmp_path / "ref")
+    assert len(_fingerprints(out)) == len(KILL_ROUTES)
+    assert not list(out.glob("**/*.tmp"))
 
 
 def test_resume_with_more_seeds_adds_the_missing_ones_only(tmp_path):
-    out = str(tmp_path / "r")
-    one = _cli("run", "--agent", "cruise", "--suite", "smoke", "--routes", "0046", "--quiet", "--out", out)
+    out, counts = str(tmp_path / "r"), tmp_path / "resets.txt"
+    env = {**os.environ, "ETA_TEST_RESETS": str(counts)}
+    base = ("run", "--agent", COUNTING_AGENT, "--suite", "smoke", "--routes", "0046", "--quiet", "--out", out)
+    one = _cli(*base, env=env)
     assert one.returncode == 0, one.stderr
     first = _records_by_key(tmp_path / "r" / "results.json")
-    more = _cli("run", "--agent", "cruise", "--suite", "smoke", "--routes", "0046", "--quiet", "--out", out,
-                "--seeds", "3", "--resume")
+    assert _resets(counts) == ["0046"]
+    more = _cli(*base, "--seeds", "3", "--resume", env=env)
     assert more.returncode == 0, more.stderr
+    assert _resets(counts) == ["0046"] * 3  # seeds 1 and 2 only, not seed 0 again
     data = load_results(tmp_path / "r" / "results.json")
     got = _records_by_key(tmp_path / "r" / "results.json")
     assert len(got) == 3 and data["eta_bench"]["n_seeds"] == 3
     assert all(_scores(got[k]) == _scores(v) for k, v in first.items())  # rep 0 kept as it was
-    fewer = _cli("run", "--agent", "cruise", "--suite", "smoke", "--routes", "0046", "--quiet", "--out", out,
-                 "--seeds", "2", "--resume")
+    fewer = _cli(*base, "--seeds", "2", "--resume", env=env)
     assert fewer.returncode == 2 and "--seeds >= 3" in fewer.stderr and len(fewer.stderr.strip().splitlines()) == 1
+    same = _cli(*base, "--seeds", "3", "--resume", env=env)  # nothing left to drive
+    assert same.returncode == 0 and _resets(counts) == ["0046"] * 3
 
 
 def test_latency_delays_controls_by_the_right_number_of_ticks():

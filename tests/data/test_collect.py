@@ -181,3 +181,51 @@ def test_corrupt_shard_is_detected_by_checksum(data_dir, tmp_path):
     shard.write_bytes(b[:100])
     with pytest.raises(sh.ShardError, match=rf"corrupt shard .*{ROUTES[1]}\.npz"):
         sh.read_shard(shard)
+
+
+COUNTING_AGENT = str(Path(__file__).resolve().parents[1] / "resume_agent.py")
+
+
+def _resets(path) -> list[str]:
+    return [line.split()[0] for line in Path(path).read_text().splitlines()] if Path(path).exists() else []
+
+
+def _collect_cli(out, routes, counts, *extra, hold=None):
+    env = {**os.environ, "ETA_TEST_RESETS": str(counts)}
+    if hold is not None:
+        env["ETA_TEST_HOLD"] = str(hold)
+    cmd = [sys.executable, "-m", "eta_bench.cli", "collect", "--agent", COUNTING_AGENT, "--suite", "smoke",
+           "--routes", ",".join(routes), "--out", str(out), "--quiet", *extra]
+    return cmd, env
+
+
+@pytest.mark.slow
+def test_sigkill_then_resume_collects_only_the_unfinished_routes(tmp_path):
+    routes = ["0046", "0146", "0196"]
+    cmd, env = _collect_cli(tmp_path / "ref", routes, tmp_path / "ref.txt")
+    assert subprocess.run(cmd, env=env, capture_output=True).returncode == 0
+    clean, _ = sh.read_manifest(tmp_path / "ref")
+
+    out, counts = tmp_path / "k", tmp_path / "killed.txt"
+    # One route, then the agent stops at the next reset: one route committed, two to go.
+    cmd, env = _collect_cli(out, routes, counts, hold=1)
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    try:
+        while len(_resets(counts)) < 2:
+            assert proc.poll() is None and time.monotonic() < deadline, "no second reset"
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    rows, bad = sh.read_manifest(out)
+    assert not bad and {r["route"] for r in rows} == {routes[0]}  # the partial collection
+
+    cmd, env = _collect_cli(out, routes, tmp_path / "resumed.txt", "--resume")
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert sorted(_resets(tmp_path / "resumed.txt")) == sorted(routes[1:])  # the first not again
+    merged, bad = sh.read_manifest(out)
+    assert not bad and merged == clean  # every frame's checksum, in suite order
+    assert not list((out / "shards").glob("*.tmp"))
