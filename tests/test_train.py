@@ -216,3 +216,44 @@ def test_feature_store_holds_the_frozen_encoders_tokens_and_is_reused(demo_folde
     assert not any(k.startswith(("large.", "small.")) for k in raw["state_dict"])  # all by reference
     full = eta.checkpoint_state(ckpt)
     assert all(torch.equal(full[f"large.{k}"], v) for k, v in pre.items())
+
+
+@pytest.mark.slow
+def test_training_feeds_the_forecaster_the_models_latest_prediction_of_t_minus_delta(pretrained, tmp_path,
+                                                                                     monkeypatch):
+    # At every step f_forecast must read, for each sample, the residuals the model itself last
+    # predicted for that sample's t - delta frame (the prior while there is none), nothing else.
+    from eta_bench.agents import models
+    from eta_bench.agents.models import prior_residuals
+
+    _, enc = pretrained
+    steps = []
+    losses, forecast = models.EtaModel.losses, models.EtaModel.forecast
+
+    def recording_losses(self, batch, **kw):
+        steps.append({"index": batch["index"].clone(), "index_past": batch["index_past"].clone(),
+                      "speed_past": batch["speed_past"].clone()})
+        out = losses(self, batch, **kw)
+        steps[-1]["predicted"] = kw["predictions"]["residuals"].detach().clone()
+        return out
+
+    def recording_forecast(self, large_past, action_past, speed_past, tp_past):
+        steps[-1]["fed"] = action_past.detach().clone()
+        return forecast(self, large_past, action_past, speed_past, tp_past)
+
+    monkeypatch.setattr(models.EtaModel, "losses", recording_losses)
+    monkeypatch.setattr(models.EtaModel, "forecast", recording_forecast)
+    train("async", SyntheticDemos(32), out_dir=tmp_path, progress=False, seed=1, encoder_init=enc,
+          config=_cfg("async", epochs=3))
+    latest: dict[int, list[torch.Tensor]] = {}  # sample index -> its predictions of the last step it was in
+    from_predictions = 0
+    for st in steps:
+        for j, ip in enumerate(st["index_past"].tolist()):
+            want = latest.get(ip) or [prior_residuals(st["speed_past"][j:j + 1])[0]]
+            assert any(torch.allclose(st["fed"][j], w, atol=1e-6) for w in want), (len(steps), j)
+            from_predictions += ip in latest
+        step_preds: dict[int, list[torch.Tensor]] = {}
+        for j, i in enumerate(st["index"].tolist()):
+            step_preds.setdefault(i, []).append(st["predicted"][j])
+        latest.update(step_preds)
+    assert len(steps) == 12 and from_predictions > 0.3 * sum(len(st["index"]) for st in steps)

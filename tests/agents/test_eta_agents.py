@@ -343,7 +343,9 @@ def test_bench_agents_times_agents_side_by_side():
     rows = eta.bench_agents(ticks=12, agents=["base", "async", "mlp"], hz=None)
     assert [r["agent"] for r in rows] == ["base", "async", "mlp"]
     for r in rows:
-        assert r["latency_ms_median"] > 0 and r["weights"] in ("trained", "untrained")
+        assert 0 < r["latency_ms_median"] <= r["latency_ms_p95"] and r["weights"] in ("trained", "untrained")
+        assert r["params"] == eta.n_params(eta.build_model(eta.load_config(r["agent"])))
+        assert r["mode"] == ("async" if r["agent"] == "async" else "sync")
     assert rows[0]["large_encoder_frames_per_s"] > 0 and rows[2]["large_encoder_frames_per_s"] is None
 
 
@@ -452,3 +454,45 @@ def test_compact_cli_and_what_it_leaves_alone(tmp_path, capsys):
     with pytest.raises(CheckpointError, match="no pre-trained encoder"):
         eta.compact_checkpoint(old2)
     assert old2.read_bytes() == before
+
+
+def test_the_forecaster_reads_the_agents_own_prediction_of_half_a_second_ago():
+    # f_forecast at tick t must be fed what this agent's action model gave at t - 0.5 s (10 ticks):
+    # its residuals, speed and target points; the first tick only gets the prior, and before 0.5 s
+    # the route's first frame stands in. Speed and target points change every tick, so any other
+    # tick's conditioning (or the prior) differs.
+    from eta_bench.agents.models import prior_residuals
+
+    agent = _agent("async", "thread")
+    fed, made = [], []
+
+    class Recording(torch.nn.Module):
+        def __init__(self, inner, record):
+            super().__init__()
+            self.inner, self.record = inner, record
+
+        def forward(self, *args):
+            out = self.inner(*args)
+            self.record(args, out)
+            return out
+
+    agent._forecast = Recording(agent._forecast, lambda a, out: fed.append(tuple(x.clone() for x in a[1:])))
+    agent._action = Recording(agent._action, lambda a, out: made.append((out[0].clone(), a[1].clone(), a[2].clone())))
+    agent.reset(None)
+    try:
+        for obs in eta.synthetic_observations(30):
+            tp = obs.target_points + np.array([[0.2 * obs.tick, -0.03 * obs.tick], [0.0, 0.0]])
+            agent.act(dataclasses.replace(obs, target_points=tp))
+    finally:
+        agent.close()
+    n = round(agent.cfg.runtime.delta / 0.05)
+    assert n == 10 and len(fed) == len(made) == 30
+    res0, speed0, tp0 = made[0]
+    assert torch.equal(fed[0][0], prior_residuals(speed0)) and torch.equal(fed[0][1], speed0)
+    for t in range(1, 30):
+        src = made[max(t - n, 0)]
+        for got, want in zip(fed[t], src):
+            assert torch.equal(got, want), t
+    # The predictions it was fed are not the prior (so the check above can tell them apart).
+    assert not torch.allclose(fed[20][0], prior_residuals(fed[20][1]), atol=1e-3)
+    assert not torch.equal(fed[20][2], fed[21][2])
