@@ -2,11 +2,16 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from eta_bench.agents import eta
+from eta_bench.agents.models import n_params
+from eta_bench.sim.camera import CameraConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -90,7 +95,16 @@ def test_bench_sim_prints_the_figures():
     assert res.returncode == 0, res.stderr
     figs = json.loads(res.stdout)
     for k in ("harness_ticks_per_s", "raw_ticks_per_s", "camera_ms", "highway_env_render_ms"):
-        assert figs[k] > 0
+        assert math.isfinite(figs[k]) and figs[k] > 0, k
+    # The derived figures are the ratios of the measured ones (as rounded), of the ticks asked for,
+    # at the camera's own size.
+    assert figs["ticks"] == 60 and figs["vehicles"] >= 1
+    assert figs["harness_vs_raw"] == pytest.approx(figs["harness_ticks_per_s"] / figs["raw_ticks_per_s"],
+                                                   rel=0.01, abs=0.002)
+    assert figs["camera_speedup_vs_highway_env_render"] == pytest.approx(
+        figs["highway_env_render_ms"] / figs["camera_ms"], rel=0.01, abs=0.01)
+    cam = CameraConfig()
+    assert figs["camera_size"] == [cam.width, cam.height]
 
 
 def test_bench_agents_prints_the_figures_side_by_side():
@@ -98,7 +112,12 @@ def test_bench_agents_prints_the_figures_side_by_side():
     assert res.returncode == 0, res.stderr
     rows = json.loads(res.stdout)
     assert [r["agent"] for r in rows] == ["mlp", "small-only"]
-    assert all(r["latency_ms_median"] > 0 for r in rows)
+    for r in rows:
+        assert 0 < r["latency_ms_median"] <= r["latency_ms_p95"], r
+        assert r["mode"] == "sync" and r["large_encoder_frames_per_s"] is None  # neither has f_large
+        # The parameter count is the variant's own model's.
+        assert r["params"] == n_params(eta.build_model(eta.load_config(r["agent"]))), r["agent"]
+    assert rows[0]["params"] != rows[1]["params"]
     table = cli("bench", "agents", "--ticks", "12", "--hz", "0", "--agents", "mlp")
     assert table.returncode == 0 and "latency_ms_median" in table.stdout and "mlp" in table.stdout
     one_line_error(cli("bench", "agents", "--agents", "mlp,nosuch"), "unknown variant 'nosuch'")

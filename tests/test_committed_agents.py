@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from eta_bench.agents.eta import checkpoint_dir
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -19,5 +21,11 @@ def test_async_runs_with_the_committed_checkpoint(tmp_path):
     assert rec["status"] != "Failed - Agent couldn't be set up", rec["eta_bench"]["detail"]
     assert rec["status"] != "Failed - Agent crashed", rec["eta_bench"]["detail"]
     lat = rec["eta_bench"]["latency"]
-    assert lat["engine"] != "sync" and lat["latency_ms_median"] > 0
-    assert rec["scores"]["score_route"] > 10.0  # it drives along its route
+    assert lat["engine"] != "sync" and 0 < lat["latency_ms_median"] <= lat["latency_ms_p95"]
+    # The committed weights drove it, not untrained ones.
+    assert Path(lat["weights"]).resolve() == (checkpoint_dir() / "async.pt").resolve(), lat["weights"]
+    # It drives along its route: most of it, inside the route's lanes (an untrained model's
+    # random steering leaves the lanes within seconds).
+    assert rec["scores"]["score_route"] >= 50.0, rec["status"]
+    assert rec["eta_bench"]["outside_route_pct"] < 10.0
+    assert rec["status"] != "Failed - Agent deviated from the route"

@@ -174,6 +174,16 @@ def test_plot_ds_vs_latency(tmp_path):
     rows = L.load_rows([our_file(tmp_path)])
     out = L.plot_ds_vs_latency(rows, tmp_path / "plots" / "ds_latency.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    import cv2
+
+    img = cv2.imread(str(out))
+    assert img.shape == (540, 960, 3)  # 6.4 x 3.6 in at 150 dpi
+    # The point is drawn in matplotlib's first colour (C0, RGB 31 119 180; BGR here), and a plot
+    # of no rows has none of it.
+    c0 = np.all(np.abs(img.astype(int) - (180, 119, 31)) < 30, axis=2)
+    assert c0.sum() > 20
+    empty = cv2.imread(str(L.plot_ds_vs_latency([], tmp_path / "empty.png")))
+    assert np.all(np.abs(empty.astype(int) - (180, 119, 31)) < 30, axis=2).sum() == 0
 
 
 def test_bench2drive_ability_script_quirks():

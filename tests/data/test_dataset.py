@@ -78,9 +78,26 @@ def test_sampler_is_seeded_and_follows_the_weights(ds):
     b = list(bucket_sampler(ds, 500, seed=3))
     c = list(bucket_sampler(ds, 500, seed=4))
     assert a == b and a != c
+    # The weights are the known-answer frame weights of the frames' own buckets.
     w = bucket_weights(ds)
-    assert w.shape == (len(ds),) and np.all(w >= 0) and w.sum() > 0
-    assert set(a) <= set(np.flatnonzero(w > 0).tolist())
+    np.testing.assert_array_equal(w, bk.frame_weights(ds.bucket_flags))
+    levels = sorted(set(w.tolist()))
+    assert len(levels) >= 2, "the test data needs frames of different weights"
+    # Draw often: the share of draws landing on the frames of each weight level is that level's
+    # share of the total weight (6 standard deviations of slack at 40000 draws), which a sampler
+    # that ignores the weights (uniform) misses.
+    n = 40_000
+    draws = np.bincount(np.fromiter(bucket_sampler(ds, n, seed=0), int), minlength=len(ds))
+    uniform_off = 0.0
+    for v in levels:
+        frames = w == v
+        want = v * frames.sum() / w.sum()
+        assert abs(draws[frames].sum() / n - want) < 6 * np.sqrt(want * (1 - want) / n) + 1e-3, v
+        uniform_off = max(uniform_off, abs(frames.mean() - want))
+    assert uniform_off > 0.02  # the weighted and the uniform shares are told apart
+    hi, lo = w == levels[-1], w == levels[0]
+    ratio = draws[hi].mean() / draws[lo].mean()
+    assert ratio == pytest.approx(levels[-1] / levels[0], rel=0.15)
 
 
 def test_show_sample_writes_a_picture(ds, tmp_path):
