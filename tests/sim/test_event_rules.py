@@ -399,3 +399,30 @@ def test_driving_against_the_route_lanes_direction_is_off_route():
     # In a TwoWays scenario the oncoming lane is the task: no direction check.
     q = Probe(roads.straight_road(400.0, 1, n_back=1), two_ways=True)
     assert _off(q, 20.0, -roads.LANE_WIDTH, heading=0.0) is False
+
+
+# --- what an event records --------------------------------------------------------------------
+
+def test_an_event_records_tick_position_text_and_the_other_actor():
+    p = Probe(roads.straight_road(400.0, 2), [Leg(LANE1, 0.0, 100.0)],
+              extra=_light("red", lane=LANE1))
+    y = roads.LANE_WIDTH
+    p.walk(0.0, 80.0, y=y)
+    (e,) = p.m.events
+    assert e.kind == EventKind.RED_LIGHT and e.other_id is None and e.other_kind is None
+    assert e.y == y and 50.0 + p.half <= e.x < 50.0 + p.half + 0.5
+    assert e.tick == int(round((e.x - 0.0) / 0.5)) + 1  # one tick per 0.5 m from x = 0
+    assert e.detail == f"Agent ran a red light 0 at (x={e.x:.1f}, y={y:.1f}, z=0.0)"
+    q = Probe()
+    car = q.w.add_prop_on_lane("parked", LANE, 30.0, lateral=0.5)
+    q.at(30.0, y=0.7)
+    (c,) = q.m.events
+    assert (c.other_id, c.other_kind, c.y) == (car.actor_id, "parked", 0.7)
+    assert c.detail == f"Agent collided against object with type=parked and id={car.actor_id} at (x=30.0, y=0.7, z=0.0)"
+
+
+def test_the_monitor_keeps_its_termination():
+    p = Probe()
+    assert p.m.termination is None
+    assert p.walk(0.0, 101.0) == Termination.REACHED
+    assert p.m.termination == Termination.REACHED
