@@ -426,3 +426,59 @@ def test_the_monitor_keeps_its_termination():
     assert p.m.termination is None
     assert p.walk(0.0, 101.0) == Termination.REACHED
     assert p.m.termination == Termination.REACHED
+
+
+# --- route deviation: >= 30 m from the route, or > 30 % of it driven > 15 m away ---------------
+
+def test_progress_starts_at_zero_and_counts_passed_points():
+    p = Probe()
+    p.at(0.0)
+    assert p.m.progress == 0.0
+    p.at(1.2)
+    assert p.m.progress == 1.0
+
+
+@pytest.mark.parametrize("lateral, ends", [(29.99, False), (30.0, True)])
+def test_30_m_from_the_route_is_a_deviation(lateral, ends):
+    p = Probe(roads.straight_road(400.0, 12), [Leg(LANE, 0.0, 300.0)])  # 300 m: no soft deviation
+    term = p.at(10.0, y=lateral)  # route points every 1 m along y = 0: exactly `lateral` away
+    assert (term == Termination.ROUTE_DEVIATION) == ends
+    if ends:
+        (e,) = p.m.events
+        assert e.kind == EventKind.ROUTE_DEVIATION
+        assert e.detail == f"Agent deviated from the route at (x=10.0, y={lateral:.1f}, z=0.0)"
+
+
+def test_more_than_30_percent_of_the_route_driven_over_15_m_away_is_a_deviation():
+    # A 100 m route: the deviation comes once more than 30 m were driven more than 15 m away.
+    p = Probe(roads.straight_road(400.0, 12))
+    assert p.at(0.0, y=20.0) is None  # 20 m from the spawn point, all of it > 15 m away
+    for k in range(1, 21):  # 0.5 m a tick: 30.0 m driven far after k = 20, not more
+        assert p.at(0.5 * k, y=20.0) is None, k
+    assert p.at(10.5, y=20.0) == Termination.ROUTE_DEVIATION  # 30.5 m
+    assert p.kinds() == [EventKind.ROUTE_DEVIATION]
+
+
+def test_driving_15_m_away_or_less_never_deviates():
+    p = Probe(roads.straight_road(400.0, 12))
+    assert p.walk(0.0, 99.0, y=14.9) is None
+
+
+# --- scenario timeout: more than the scenario's time inside its zone ---------------------------
+
+def test_scenario_timeout_after_more_than_its_time_in_the_zone():
+    def extra(w):
+        w.scenario_zone = (10.0, 50.0)
+        w.scenario_timeout = 5.0
+
+    p = Probe(extra=extra)
+    p.walk(0.0, 20.0, speed=5.0)  # into the zone: progress 20 m, 19 ticks in it (from 10 m)
+    n0 = int(round(p.m.zone_t / DT))
+    for _ in range(95 - n0):  # 4.75 s in the zone in all
+        p.at(20.0, speed=0.0)
+    assert p.kinds() == []
+    for _ in range(10):
+        p.at(20.0, speed=0.0)
+    assert p.kinds() == [EventKind.SCENARIO_TIMEOUT]
+    p.walk(20.0, 60.0, speed=5.0)
+    assert p.kinds() == [EventKind.SCENARIO_TIMEOUT]  # once
