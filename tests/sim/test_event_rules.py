@@ -25,7 +25,7 @@ class Probe:
     """A world with background traffic off and its event monitor; `at` puts the ego somewhere,
     advances the clock one tick and runs the monitor as the env does after a physics tick."""
 
-    def __init__(self, layout=None, legs=None, extra=None, two_ways=False):
+    def __init__(self, layout=None, legs=None, extra=None, two_ways=False, time_limit=None):
         layout = layout or roads.straight_road(400.0, 1)
         w = World(layout, np.random.RandomState(0))
         w.background.enabled = False
@@ -35,7 +35,7 @@ class Probe:
         if extra:
             extra(w)
         self.w = w
-        self.m = EventMonitor(w)
+        self.m = EventMonitor(w, time_limit)
 
     def at(self, x, y=0.0, speed=10.0, heading=None, t=None):
         w, ego = self.w, self.w.ego
@@ -482,3 +482,29 @@ def test_scenario_timeout_after_more_than_its_time_in_the_zone():
     assert p.kinds() == [EventKind.SCENARIO_TIMEOUT]
     p.walk(20.0, 60.0, speed=5.0)
     assert p.kinds() == [EventKind.SCENARIO_TIMEOUT]  # once
+
+
+# --- blocked and route timeout ------------------------------------------------------------------
+
+def test_standing_is_counted_from_the_last_move():
+    p = Probe()
+    p.walk(0.0, 5.0, speed=5.0)
+    for _ in range(1190):  # 59.5 s standing: not yet blocked (> 60 s is)
+        assert p.at(5.0, speed=0.05) is None
+    p.at(5.5, speed=0.2)  # moves again: the count starts over
+    for _ in range(1190):
+        assert p.at(5.5, speed=0.0) is None
+    term = None
+    for _ in range(20):
+        term = term or p.at(5.5, speed=0.0)
+    assert term == Termination.BLOCKED
+    (e,) = p.m.events
+    assert e.kind == EventKind.BLOCKED and e.detail == "Agent got blocked at (x=5.5, y=0.0, z=0.0)"
+
+
+def test_route_timeout_at_the_time_limit_itself():
+    p = Probe(time_limit=2.0)
+    assert p.at(1.0, t=1.95) is None
+    assert p.at(1.5, t=2.0) == Termination.ROUTE_TIMEOUT
+    (e,) = p.m.events
+    assert e.kind == EventKind.ROUTE_TIMEOUT and e.detail == "Route timeout."
