@@ -508,3 +508,21 @@ def test_route_timeout_at_the_time_limit_itself():
     assert p.at(1.5, t=2.0) == Termination.ROUTE_TIMEOUT
     (e,) = p.m.events
     assert e.kind == EventKind.ROUTE_TIMEOUT and e.detail == "Route timeout."
+
+
+def test_a_route_point_is_passed_once_the_ego_is_beyond_it_two_points_a_tick_at_most():
+    p = Probe()
+    p.at(1.0)  # exactly on point 1: not beyond it
+    assert p.m.progress == 0.0
+    p.at(1.01)
+    assert p.m.progress == 1.0
+    p.at(4.5)  # 3.5 m on in one tick: only the next 2 points are looked at
+    assert p.m.progress == 3.0
+    p.at(4.5)
+    assert p.m.progress == 4.0
+
+
+def test_the_route_start_counts_for_the_distance_to_the_route():
+    # 29.99 m beside the first route point (30.006 m from the second): no deviation.
+    p = Probe(roads.straight_road(400.0, 12), [Leg(LANE, 0.0, 300.0)])
+    assert p.at(0.0, y=29.99) is None
