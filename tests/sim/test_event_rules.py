@@ -526,3 +526,34 @@ def test_the_route_start_counts_for_the_distance_to_the_route():
     # 29.99 m beside the first route point (30.006 m from the second): no deviation.
     p = Probe(roads.straight_road(400.0, 12), [Leg(LANE, 0.0, 300.0)])
     assert p.at(0.0, y=29.99) is None
+
+
+# --- collisions: the contact itself -------------------------------------------------------------
+
+def test_a_car_in_the_next_lane_is_passed_without_contact():
+    p = Probe(roads.straight_road(400.0, 2))
+    p.w.add_prop_on_lane("parked", LANE1, 30.0)  # 3.5 m to the side, within the coarse reach
+    p.walk(20.0, 40.0)
+    assert p.kinds() == []
+
+
+def test_a_corner_contact_of_a_car_at_an_angle_counts():
+    # A parked car turned so that its diagonal lies along x, its near corner 0.09 m into the
+    # ego's front: centres 4.9 m apart, more than half the two lengths (4.8 m).
+    p = Probe()
+    car = p.w.add_prop("parked", [34.9, 0.0], yaw=float(np.arctan2(1.9, 4.6)))
+    p.at(30.0)
+    assert p.kinds() == [EventKind.COLLISION_VEHICLE] and p.m.events[0].other_id == car.actor_id
+    q = Probe()
+    q.w.add_prop("parked", [35.1, 0.0], yaw=float(np.arctan2(1.9, 4.6)))  # 0.11 m short
+    q.at(30.0)
+    assert q.kinds() == []
+
+
+def test_collisions_away_from_the_x_axis():
+    road = roads.straight_road(400.0, 3)
+    p = Probe(road, [Leg(("a", "b", 2), 0.0, 100.0)])
+    y = 2 * roads.LANE_WIDTH
+    p.w.add_prop_on_lane("cone", ("a", "b", 2), 30.0)
+    p.at(30.0, y=y)
+    assert p.kinds() == [EventKind.COLLISION_LAYOUT]
