@@ -557,3 +557,21 @@ def test_collisions_away_from_the_x_axis():
     p.w.add_prop_on_lane("cone", ("a", "b", 2), 30.0)
     p.at(30.0, y=y)
     assert p.kinds() == [EventKind.COLLISION_LAYOUT]
+
+
+@pytest.mark.parametrize("lateral, counts", [(2.7, True), (2.75, False), (-2.7, True), (2.8, False)])
+def test_a_red_light_counts_within_a_metre_beyond_the_lane_edge(lateral, counts):
+    # The rear crossing the line up to half the lane width (1.75 m) + 1 m to the side counts.
+    p = Probe(roads.straight_road(400.0, 4), extra=_light("red"))
+    p.walk(40.0, 70.0, y=lateral)
+    assert p.kinds() == ([EventKind.RED_LIGHT] if counts else [])
+
+
+def test_two_red_lights_on_the_route_are_two_infractions():
+    def extra(w):
+        w.add_light([(LANE, 30.0)], state_override=lambda t: "red")
+        w.add_light([(LANE, 60.0)], state_override=lambda t: "red")
+
+    p = Probe(extra=extra)
+    p.walk(0.0, 90.0)
+    assert p.kinds() == [EventKind.RED_LIGHT] * 2
