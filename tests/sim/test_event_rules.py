@@ -575,3 +575,27 @@ def test_two_red_lights_on_the_route_are_two_infractions():
     p = Probe(extra=extra)
     p.walk(0.0, 90.0)
     assert p.kinds() == [EventKind.RED_LIGHT] * 2
+
+
+@pytest.mark.parametrize("front_s, ran", [(60.0 - 6.0, False), (60.0 + 1.0, False)])
+def test_stop_zone_ends_belong_to_the_zone(front_s, ran):
+    p = Probe(extra=lambda w: w.add_stop_sign(LANE, 60.0))
+    _stop_at(p, front_s, 0.0)
+    assert p.kinds() == ([EventKind.STOP_SIGN] if ran else [])
+
+
+@pytest.mark.parametrize("lateral, ran", [(2.7, True), (2.75, False), (2.8, False)])
+def test_stop_zone_reaches_a_metre_beyond_the_lane_edge(lateral, ran):
+    p = Probe(roads.straight_road(400.0, 4), extra=lambda w: w.add_stop_sign(LANE, 60.0))
+    p.walk(40.0, 80.0, y=lateral, speed=5.0)
+    assert p.kinds() == ([EventKind.STOP_SIGN] if ran else [])
+
+
+def test_two_stop_signs_are_checked_each():
+    def extra(w):
+        w.add_stop_sign(LANE, 30.0)
+        w.add_stop_sign(LANE, 60.0)
+
+    p = Probe(extra=extra)
+    p.walk(0.0, 90.0, speed=5.0)
+    assert p.kinds() == [EventKind.STOP_SIGN] * 2
