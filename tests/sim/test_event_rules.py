@@ -178,7 +178,7 @@ def _parked(w, x=30.0):
 
 
 def test_the_same_actor_within_5_s_counts_once_and_after_5_s_again():
-    for gap, n in ((4.9, 1), (5.1, 2)):
+    for gap, n in ((4.9, 1), (5.0, 2), (5.1, 2)):
         p = Probe()
         car = _parked(p.w)
         p.at(30.0, t=1.0)  # contact
@@ -189,7 +189,7 @@ def test_the_same_actor_within_5_s_counts_once_and_after_5_s_again():
 
 
 def test_a_collision_within_5_m_of_the_last_counts_once():
-    for dx, n in ((4.9, 1), (5.1, 2)):
+    for dx, n in ((4.9, 1), (5.0, 2), (5.1, 2)):
         p = Probe()
         _parked(p.w, 30.0)
         _parked(p.w, 30.0 + dx)  # another actor
@@ -200,7 +200,7 @@ def test_a_collision_within_5_m_of_the_last_counts_once():
 
 
 def test_a_standing_ego_is_not_at_fault_a_moving_one_is():
-    for speed, n in ((0.09, 0), (0.11, 1)):
+    for speed, n in ((0.09, 0), (0.1, 1), (0.11, 1)):
         p = Probe()
         _parked(p.w)
         p.at(30.0, speed=speed)
@@ -472,12 +472,11 @@ def test_scenario_timeout_after_more_than_its_time_in_the_zone():
         w.scenario_timeout = 5.0
 
     p = Probe(extra=extra)
-    p.walk(0.0, 20.0, speed=5.0)  # into the zone: progress 20 m, 19 ticks in it (from 10 m)
-    n0 = int(round(p.m.zone_t / DT))
-    for _ in range(95 - n0):  # 4.75 s in the zone in all
+    p.walk(0.0, 20.0, speed=5.0)  # into the zone: points 10..20 passed, 20 ticks in it
+    for _ in range(70):  # 90 ticks, 4.5 s in the zone in all
         p.at(20.0, speed=0.0)
     assert p.kinds() == []
-    for _ in range(10):
+    for _ in range(15):  # 5.25 s
         p.at(20.0, speed=0.0)
     assert p.kinds() == [EventKind.SCENARIO_TIMEOUT]
     p.walk(20.0, 60.0, speed=5.0)
@@ -599,3 +598,29 @@ def test_two_stop_signs_are_checked_each():
     p = Probe(extra=extra)
     p.walk(0.0, 90.0, speed=5.0)
     assert p.kinds() == [EventKind.STOP_SIGN] * 2
+
+
+
+def test_every_actor_is_checked_whatever_comes_before_it():
+    # A far actor, one beside the lane and one already hit come first; the touching one counts.
+    p = Probe(roads.straight_road(400.0, 2))
+    p.w.add_prop_on_lane("cone", LANE, 200.0)
+    p.w.add_prop_on_lane("parked", LANE1, 30.0)
+    p.w.add_prop_on_lane("parked", LANE, 30.0)
+    p.at(30.0)
+    assert p.kinds() == [EventKind.COLLISION_VEHICLE]
+
+
+def test_a_light_over_two_lanes_counts_in_either():
+    def extra(w):
+        w.add_light([(LANE, 50.0), (LANE1, 50.0)], state_override=lambda t: "red")
+
+    p = Probe(roads.straight_road(400.0, 2), [Leg(LANE1, 0.0, 100.0)], extra=extra)
+    p.walk(0.0, 80.0, y=roads.LANE_WIDTH)
+    assert p.kinds() == [EventKind.RED_LIGHT]
+
+
+def test_0_1_m_s_is_not_standing_still():
+    p = Probe()
+    for _ in range(1300):
+        assert p.at(5.0, speed=0.1) is None
