@@ -240,7 +240,10 @@ class BackgroundTraffic:
                 continue
             e = ego_s[id(ch)]
             for k in list(range(1, ROAD_FRONT + 1)) + [-k for k in range(1, ROAD_BACK + 1)]:
-                self._spawn_on_chain(ch, e + k * ROAD_SPACING, check_ego=False)
+                # At the ego's speed, as CARLA spawns them at rest beside a standing ego: a car
+                # placed at the limit 15 m behind a standing ego cannot stop in time.
+                self._spawn_on_chain(ch, e + k * ROAD_SPACING, check_ego=False,
+                                     speed=float(w.ego.speed))
 
     def step(self) -> None:
         """Once per tick before the physics: spawn, remove, set target speeds."""
@@ -546,7 +549,8 @@ class BackgroundTraffic:
         self.cars.append(c)
         return c
 
-    def _spawn_on_chain(self, ch: _Chain, s: float, check_ego: bool = True):
+    def _spawn_on_chain(self, ch: _Chain, s: float, check_ego: bool = True,
+                        speed: float | None = None):
         loc = ch.locate(s)
         if loc is None:
             return None
@@ -557,7 +561,8 @@ class BackgroundTraffic:
             return None
         k = ch.lanes.index(lane)
         limit = self.world.layout.lane(lane).speed_limit or 13.9
-        return self._new_car(lane, ls, self._cap(limit), ch.lanes[k:], "road")
+        v = self._cap(limit) if speed is None else min(float(speed), self._cap(limit))
+        return self._new_car(lane, ls, v, ch.lanes[k:], "road")
 
     def _road_step(self) -> None:
         w = self.world
