@@ -19,7 +19,8 @@ class Agent:
     """What every agent implements.
 
     sensors: which images it wants in `Observation.images` ("camera", "bev").
-    privileged: whether it gets the live world state in `Observation.world` (the expert).
+    privileged: whether it gets `Observation.snapshot`, a read-only snapshot of the present
+      world state (eta_bench.sim.snapshot; the expert uses it).
     reset(route): called once before a route with its RouteSpec.
     act(obs): returns (acceleration, steering) in [-1, 1]; -1..1 maps to -5..5 m/s2 and
       -45..45 degrees of front-wheel angle.

@@ -15,14 +15,15 @@ class CruiseAgent(Agent):
 
     name = "cruise"
     sensors = ()
-    privileged = True  # only to read the lane speed limit and route, never other actors
+    privileged = True  # only to read the lane speed limit, never other actors
 
     def act(self, obs: Observation) -> np.ndarray:
         route = obs.route
         target = control.point_ahead(route.points, route.s, obs.progress,
                                      control.lookahead(obs.speed) + 1.0)
         steer = control.pursuit_steer(to_ego_frame(obs.pose, target))
-        ego = obs.world.ego
-        limit = ego.lane.speed_limit if ego.lane is not None else 11.0
+        snap = obs.snapshot
+        lane = snap.ego.lane
+        limit = snap.road.lane(lane).speed_limit if lane is not None else 11.0
         acc = control.accel_control(1.0 * (limit - obs.speed))
         return np.array([acc, steer])

@@ -13,6 +13,7 @@ from highway_env.envs.common.observation import ObservationType
 
 from eta_bench.record import DT, TICK_HZ, TRACE_FIELDS, EpisodeLog, EventKind, Termination
 from eta_bench.sim.events import EventMonitor
+from eta_bench.sim.snapshot import Snapshot, SnapshotBuilder
 from eta_bench.sim.world import RouteSpec, World
 
 ACC_RANGE = (-5.0, 5.0)  # [m/s2] control -1..1 maps to this (highway-env's ContinuousAction)
@@ -39,7 +40,7 @@ class Observation:
     progress: float  # [m] route progress
     route: object  # the RoutePath (the global plan, as CARLA hands to agents)
     images: dict = field(default_factory=dict)  # sensor name -> (H, W, 3) uint8
-    world: World | None = None  # privileged state, only for agents that ask for it
+    snapshot: Snapshot | None = None  # the present world state, only for privileged agents
 
 
 def to_ego_frame(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -127,6 +128,7 @@ class EtaEnv(AbstractEnv):
         self._prev_yaw = float(w.ego.heading)
         self._last_ctrl = np.zeros(2)
         self.termination: Termination | None = None
+        self._snapshots: SnapshotBuilder | None = None  # made by the first privileged observation
         self._t_start = time.perf_counter()
 
     def _reward(self, action) -> float:
@@ -167,6 +169,8 @@ class EtaEnv(AbstractEnv):
         self.steps += 1
         self.time = w.time
         self.termination = self.monitor.update()
+        if self._snapshots is not None:
+            self._snapshots.observe_lights(w)
         self._last_ctrl = a
         self._record()
         return self.termination
@@ -217,11 +221,16 @@ class EtaEnv(AbstractEnv):
         if "bev" in sensors:
             images["bev"] = self.render_bev()
         i = min(int(prog / w.route.SPACING), len(w.route.commands) - 1)
+        snap = None
+        if privileged:
+            if self._snapshots is None:
+                self._snapshots = SnapshotBuilder(w)
+            snap = self._snapshots.build(w)
         return Observation(
             tick=w.tick, time=w.time, speed=float(e.speed), pose=pose,
             target_points=to_ego_frame(pose, w.route.target_points(prog)),
             command=int(w.route.commands[i]), progress=prog, route=w.route, images=images,
-            world=w if privileged else None)
+            snapshot=snap)
 
     # --- the record ---------------------------------------------------------------------------
 

@@ -1,0 +1,167 @@
+"""Junctions and yielding: where the ego waits before a junction and whether it may go now."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from eta_bench.agents.expert.config import EGO_L, HW, VEHICLE_KINDS, ExpertConfig
+from eta_bench.agents.expert.forecast import follow_lane
+from eta_bench.agents.expert.route import RoutePlan
+from eta_bench.sim import roads
+from eta_bench.sim.snapshot import Snapshot
+
+
+@dataclass
+class Gate:
+    """A junction on the route: entry and exit route s [m], whether a light controls the entry,
+    where the ego's centre first comes within reach of another arm's lanes [m], and whether the
+    ego has committed to go."""
+
+    s_in: float
+    s_out: float
+    center: np.ndarray
+    signalised: bool
+    s_conflict: float
+    state: str = "wait"  # wait | go
+
+
+def junction_gates(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot) -> list[Gate]:
+    gates = []
+    route_lanes = {leg.lane for leg in plan.legs}
+    for jn in snap.road.junctions:
+        inside = np.all(np.abs(plan.base - jn.center) <= jn.radius, axis=1)
+        if not inside.any():
+            continue
+        idx = np.nonzero(inside)[0]
+        s_in, s_out = float(plan.s[idx[0]]), float(plan.s[idx[-1]])
+        sig = any(s_in - 5.0 <= s <= s_in + 1.0 for _, s in plan.lights)
+        s_conf = conflict_s(cfg, plan, snap, jn, route_lanes, s_in, s_out)
+        gates.append(Gate(s_in, s_out, np.asarray(jn.center), sig, s_conf))
+    return gates
+
+
+def conflict_s(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, jn, route_lanes, s_in,
+               s_out) -> float:
+    """Route s [m] where the ego's centre first comes within reach of another arm's lane
+    through the junction: highway-env traffic takes any car within lane width / 2 + 1 m of
+    its lane (or of the next one) for its leader, so an ego waiting there stops the very
+    traffic it waits for. The ego waits before it."""
+    approaches = dict(jn.approaches)
+    own_arms = {k for k, li in approaches.items() if li in route_lanes}
+    lanes = [li for (k, m), li in jn.connectors if k not in own_arms and li not in route_lanes]
+    lanes += [li for k, li in approaches.items() if k not in own_arms]
+    pts = []
+    for li in lanes:
+        ln = snap.road.lane(li)
+        ext = 5.0 if ln.straight else 0.0
+        for q in np.arange(-ext, ln.length + ext + 1e-9, 0.5):
+            pts.append(ln.position(q, 0.0))
+    if not pts:
+        return s_out
+    pts = np.array(pts)
+    reach = 0.5 * roads.LANE_WIDTH + 1.0 + cfg.junction_conflict_margin
+    sel = np.nonzero((plan.s >= s_in - 10.0) & (plan.s <= s_out))[0]
+    d = np.min(np.linalg.norm(plan.base[sel][:, None, :] - pts[None, :, :], axis=2), axis=1)
+    hit = np.nonzero(d < reach)[0]
+    return float(plan.s[sel[hit[0]]]) if len(hit) else s_out
+
+
+def green_for_ego(plan: RoutePlan, snap: Snapshot, s_in: float) -> bool:
+    states = {tl.light_id: tl.state for tl in snap.lights}
+    for lid, s in plan.lights:
+        if s_in - 5.0 <= s <= s_in + 1.0:
+            return states[lid] == "green"
+    return True
+
+
+def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, v0,
+                   s_out) -> bool:
+    """Whether the ego, going now, crosses the junction without meeting anyone: the ego along
+    its path accelerating at go_acc, each other car along its lane (forecast.follow_lane);
+    a conflict is a pair of positions closer than two circle radii within the PET window."""
+    dt = 0.25
+    t = np.arange(0.0, cfg.junction_horizon + 1e-9, dt)
+    vv = np.minimum(np.maximum(v, 0.0) + cfg.junction_go_acc * t, max(v0, 1.0))
+    ss = s_e + np.concatenate([[0.0], np.cumsum(0.5 * (vv[1:] + vv[:-1]) * dt)])
+    mask = ss <= s_out + 12.0
+    if not mask.any():
+        return True
+    ss, te = ss[mask], t[mask]
+    ep = plan.points(path, ss)
+    ego = snap.ego
+    R = cfg.junction_actor_range
+    cand = []
+    for a in snap.actors:
+        if a.kind not in VEHICLE_KINDS or a.speed < 0.3:
+            continue
+        if abs(a.x - ego.x) > R or abs(a.y - ego.y) > R:
+            continue
+        if a.lane is not None and ego.lane is not None and a.lane[:2] == ego.lane[:2]:
+            continue  # same lane as the ego: leader or follower, IDM's business
+        cand.append(a)
+    if not cand:
+        return True
+    in_box = ss <= s_out + 1.0
+    k_x = int(np.argmax(~in_box)) if (~in_box).any() else len(ss) - 1
+    t_x, v_x = te[k_x], vv[:len(ss)][k_x]
+    i_x = plan.index(s_out + 6.0)
+    p_x, f_x = path[i_x], plan.fwd[i_x]
+    exit_lane = snap.road.closest_lane(p_x, float(np.arctan2(f_x[1], f_x[0])))
+    for a in cand:
+        op, lanes = follow_lane(snap, a, t)  # Shape: (T, 2)
+        if exit_lane[:2] in {tuple(li)[:2] for li in lanes if li is not None}:
+            # Same exit as the ego: a merge. The other, behind the ego's exit point when
+            # the ego gets there, must keep a time gap without hard braking.
+            k = min(int(round(t_x / dt)), len(t) - 1)
+            d = float(np.dot(p_x - op[k], f_x))
+            vf = a.speed
+            if d > -3.0:
+                if d - EGO_L < vf * 1.2 + 4.0:
+                    return False
+                s_star = HW["s0"] + vf * HW["T"] + vf * (vf - v_x) / (2 * np.sqrt(HW["a"] * HW["b"]))
+                if -HW["a"] * (max(s_star, 0.0) / max(d, 0.1)) ** 2 < -cfg.lane_change_follower_brake:
+                    return False
+                continue
+        if not in_box.any():
+            continue
+        d = np.linalg.norm(ep[in_box][:, None, :] - op[None, :, :], axis=2)  # (Te, T)
+        close = d < 2 * cfg.junction_radius + 1.5
+        if not close.any():
+            continue
+        ie, io = np.nonzero(close)
+        dtm = t[io] - te[in_box][ie]  # > 0: the other gets there after the ego
+        if np.any((dtm > -cfg.junction_pet_before) & (dtm < cfg.junction_pet_after)):
+            return False
+    return True
+
+
+def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[Gate],
+                stops_pending, path, s_e, v, v0) -> list[tuple[float, str]]:
+    """Stop points (route s of the ego's front [m], cause) of the junctions the ego must yield
+    at now. stops_pending(s_in): a stop sign before s_in not yet served."""
+    out = []
+    front = s_e + EGO_L / 2
+    for g in gates:
+        if s_e > g.s_out or g.state == "go":
+            continue
+        # Wait with the centre short of the first conflict: at the line, or (on green at a
+        # light) in the box, rear past the line, short of the oncoming lanes.
+        stop_s = g.s_conflict - cfg.junction_wait_back + EGO_L / 2
+        stop_s = min(stop_s, g.s_in + EGO_L + 0.5) if g.signalised else min(stop_s, g.s_in - 0.5)
+        if front > stop_s + 1.0 and g.state != "wait":
+            continue
+        if front < g.s_in - cfg.junction_check_dist:
+            continue
+        if stops_pending(g.s_in):
+            continue
+        if g.signalised and not green_for_ego(plan, snap, g.s_in):
+            continue  # lights handle it
+        clear = junction_clear(cfg, plan, snap, path, s_e, v, v0, g.s_out)
+        if clear and v > 1.0 and front > g.s_in - 2.0:
+            g.state = "go"
+        if not clear:
+            if front > stop_s + 0.5:
+                continue  # already past the waiting point: the box forecast guards
+            out.append((stop_s, "junction_yield"))
+    return out

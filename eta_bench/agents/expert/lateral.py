@@ -1,0 +1,414 @@
+"""Lane changes and overtakes: the route's lane changes, passing obstacles, yielding to an
+emergency vehicle; each a sideways shift of the path with cosine ramps."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from eta_bench.agents.expert.config import EGO_L, EGO_W, HW, VEHICLE_KINDS, ExpertConfig
+from eta_bench.agents.expert.forecast import Actors, corners
+from eta_bench.agents.expert.route import RoutePlan, feeding_lanes, ramp
+from eta_bench.sim.snapshot import Snapshot
+from eta_bench.sim.world import Command
+
+LANE_SHIFT = 3.5  # [m] one lane sideways
+
+
+@dataclass
+class Bridge:
+    """A lane change of the route: the route's lateral move from s_a to s_b [m] by D [m]."""
+
+    s_a: float
+    s_b: float
+    D: float
+    lanes: set
+    deadline: float
+    state: str = "wait"  # wait | native | deferred | released | done
+    s_go: float = 0.0
+    s_early: float = 0.0
+    ramp: float = 8.0
+
+
+@dataclass
+class Shift:
+    """An own lateral move: offset [m] (positive right) from s0 (ramp in over r_in) to s1
+    (ramp out over r_out; s1 = inf keeps it)."""
+
+    s0: float
+    r_in: float
+    s1: float
+    r_out: float
+    offset: float
+    kind: str = "overtake"
+
+
+def route_bridges(cfg: ExpertConfig, plan: RoutePlan) -> list[Bridge]:
+    """The route's lane changes, with how far back each may start."""
+    road, legs = plan.road, plan.legs
+    out = []
+    for k in range(1, len(legs)):
+        if legs[k].command not in (Command.CHANGELANELEFT, Command.CHANGELANERIGHT):
+            continue
+        pa = road.lane(legs[k - 1].lane).position(legs[k - 1].s1, 0.0)
+        pb = road.lane(legs[k].lane).position(legs[k].s0, 0.0)
+        sa, sb = plan.s_of(pa, 3.0), plan.s_of(pb, 3.0)
+        if sa is None or sb is None or sb <= sa:
+            continue
+        # Lateral size of the move, across the old lane (the path's own tangent at the kink
+        # already leans into the bridge).
+        h_old = road.lane(legs[k - 1].lane).heading_at(legs[k - 1].s1)
+        D = float(np.dot(pb - pa, [-np.sin(h_old), np.cos(h_old)]))
+        lanes = feeding_lanes(road, legs[k].lane, from_lane=legs[k - 1].lane)
+        old = road.lane(legs[k - 1].lane)
+        old_end = plan.s_of(old.position(old.length, 0.0), 1e9)
+        dead = min(sb + 40.0, old_end - 8.0 if old_end is not None else 1e9, plan.s[-1] - 5.0)
+        br = Bridge(sa, sb, D, lanes, max(dead, sb))
+        # How far back the move may start: the stretch before s_a where the point D aside
+        # of the old lane lies on the target road.
+        br.s_early = sa
+        for q in range(int(sa) - 1, max(int(sa) - 80, 0), -1):
+            p_t = plan.base[q] + D * plan.right[q]
+            li = road.closest_lane(p_t)
+            if li[:2] not in {x[:2] for x in lanes} or li[2] != legs[k].lane[2]:
+                break
+            if abs(road.lane(li).local_coordinates(p_t)[1]) > 0.5:
+                break
+            br.s_early = float(q)
+        out.append(br)
+    return out
+
+
+def merge_time(cfg: ExpertConfig, dist, v, v_nom):
+    """Time [s] and speed [m/s] at which the ego covers dist [m] accelerating at idm_acc."""
+    a = cfg.idm_acc
+    t = (np.sqrt(v * v + 2 * a * dist) - v) / a
+    v_m = v + a * t
+    if v_m > v_nom:
+        t_acc = max(v_nom - v, 0.0) / a
+        d_acc = v * t_acc + 0.5 * a * t_acc ** 2
+        t, v_m = t_acc + (dist - d_acc) / max(v_nom, 0.1), v_nom
+    return float(t), float(v_m)
+
+
+def lane_safe(cfg: ExpertConfig, snap: Snapshot, acts: Actors, target_lanes, p_merge, t_m,
+              v_m) -> bool:
+    """MOBIL-like gap test: the ego at p_merge after t_m [s] at v_m [m/s] in one of
+    target_lanes; cars there at constant speed."""
+    ego = snap.ego.position
+    for i, a in enumerate(acts.states):
+        if a.kind not in VEHICLE_KINDS or a.lane is None or a.lane not in target_lanes:
+            continue
+        h0 = snap.road.lane(a.lane).heading_at(0.0)
+        f = np.array([np.cos(h0), np.sin(h0)])
+        vv = acts.v[i]
+        x_v = float(np.dot(a.position, f)) + vv * t_m
+        x_e = float(np.dot(p_merge, f))
+        if x_v >= x_e and float(np.dot(a.position - ego, f)) < EGO_L:
+            return False  # not ahead now, ahead by then: it passes the ego mid-change
+        if x_v >= x_e:
+            gap = x_v - x_e - (a.length + EGO_L) / 2
+            if gap < cfg.lane_change_leader_gap + max(0.0, v_m - vv) * 1.5:
+                return False
+        else:
+            dc = x_e - x_v
+            gap = dc - (a.length + EGO_L) / 2
+            if gap < vv * cfg.lane_change_follower_time_gap + 2.0:
+                return False
+            s_star = HW["s0"] + vv * HW["T"] + vv * (vv - v_m) / (2 * np.sqrt(HW["a"] * HW["b"]))
+            acc_f = -HW["a"] * (max(s_star, 0) / dc) ** 2
+            if acc_f < -cfg.lane_change_follower_brake:
+                return False
+    return True
+
+
+def gap_speed(snap: Snapshot, acts: Actors, lanes, v_nom):
+    """A speed that brings the ego beside the nearest usable gap of the target lane."""
+    cars = [(float(np.dot(a.position, np.array([np.cos(a.heading), np.sin(a.heading)]))), a)
+            for a in acts.states if a.kind in VEHICLE_KINDS and a.lane in lanes]
+    if not cars:
+        return None
+    f = np.array([np.cos(snap.ego.heading), np.sin(snap.ego.heading)])
+    x_e = float(np.dot(snap.ego.position, f))
+    cars.sort(key=lambda c: c[0])
+    xs = [c[0] for c in cars]
+    v_tr = float(np.mean([c[1].speed for c in cars]))
+    best = None
+    edges = [-1e3] + xs + [1e3]
+    for k in range(len(edges) - 1):
+        lo, hi = edges[k], edges[k + 1]
+        need = 2 * 5.0 + v_tr * 1.5 + 8.0
+        if hi - lo < need:
+            continue
+        mid = min(max(x_e, lo + 0.6 * need), hi - 0.4 * need)
+        if best is None or abs(mid - x_e) < abs(best - x_e):
+            best = mid
+    if best is None:
+        return max(v_tr - 2.0, 0.0)
+    return float(np.clip(v_tr + 0.3 * (best - x_e), 0.0, v_nom))
+
+
+class LateralPlanner:
+    """The route's lane changes (bridges), own shifts (overtakes, yielding to an emergency
+    vehicle) and the waiting points and speed targets they ask of the speed layer."""
+
+    def __init__(self, cfg: ExpertConfig, plan: RoutePlan):
+        self.cfg = cfg
+        self.plan = plan
+        self.bridges = route_bridges(cfg, plan)
+        self.shifts: list[Shift] = []
+        self.shift = np.zeros(plan.P)
+        self.ev_yield = False
+        self.pass_target: set | None = None  # actor indices of the obstacle being passed
+        self.gates: list[tuple[float, str]] = []  # (route s of a waiting point [m], cause)
+        self.v_align: float | None = None
+
+    def update(self, snap: Snapshot, acts: Actors, s_e, v, v_nom) -> np.ndarray:
+        """Plan this tick's lateral moves; returns the shifted path (Shape: (P, 2))."""
+        self.gates, self.v_align = [], None
+        self._bridges(snap, acts, s_e, v, v_nom)
+        self._overtake(snap, acts, s_e, v, v_nom)
+        self._emergency(snap, acts, s_e, v, v_nom)
+        self.shift = self._compute_shift()
+        return self.plan.base + self.shift[:, None] * self.plan.right
+
+    def changing_lane(self, s_e) -> bool:
+        return any(b.state in ("native", "released") and b.s_a - 2 < s_e < b.s_b + 5
+                   for b in self.bridges) or any(sh.s0 - 2 < s_e < sh.s0 + sh.r_in + 5
+                                                 for sh in self.shifts)
+
+    def _target_lanes_at(self, snap: Snapshot, p) -> set:
+        """The lane at p and its feeders, for a lane change from the ego's lane."""
+        return feeding_lanes(snap.road, snap.road.closest_lane(p), from_lane=snap.ego.lane)
+
+    def _ramp(self, v) -> float:
+        return max(self.cfg.lane_change_ramp_min, self.cfg.lane_change_ramp_time * v)
+
+    def _bridges(self, snap, acts, s_e, v, v_nom) -> None:
+        cfg, plan = self.cfg, self.plan
+        for b in self.bridges:
+            if b.state == "done":
+                continue
+            if b.state in ("native", "released") and s_e > max(b.s_b, b.s_go) + 30:
+                b.state = "done"
+                continue
+            if b.state in ("native", "released"):
+                continue
+            if s_e < b.s_a - cfg.lane_change_check_dist:
+                return  # later bridges wait for this one
+            vm = max(v, 3.0)
+            if b.state == "wait":
+                t_m = max(b.s_b - s_e, 1.0) / vm
+                p_m = plan.base[plan.index(b.s_b)]
+                if lane_safe(cfg, snap, acts, b.lanes, p_m, t_m, vm):
+                    if s_e > b.s_a - 3.0:
+                        b.state = "native"
+                        return
+                elif s_e > b.s_a - 3.0:
+                    b.state = "deferred"
+                if b.state == "wait" and b.s_early + 2.0 < s_e < b.s_a - 3.0:
+                    # Early: where the target lane already runs beside the old one.
+                    rp = self._ramp(v)
+                    t_m, v_m = merge_time(cfg, rp + 2.0, v, v_nom)
+                    q = plan.index(s_e + rp + 2)
+                    p_m = plan.base[q] + b.D * plan.right[q]
+                    if lane_safe(cfg, snap, acts, b.lanes, p_m, t_m, v_m):
+                        b.state, b.s_go, b.ramp = "released", s_e + 1.0, rp
+                    return
+                if b.state == "wait":
+                    return
+            if b.state == "deferred":
+                rp = self._ramp(v)
+                t_m = (rp + 2.0) / vm
+                p_m = plan.base[plan.index(s_e + rp + 2)]
+                if lane_safe(cfg, snap, acts, b.lanes, p_m, t_m, vm):
+                    b.state, b.s_go, b.ramp = "released", s_e + 1.0, rp
+                else:
+                    self.gates.append((b.deadline, "lane_change_wait"))
+                    self.v_align = gap_speed(snap, acts, b.lanes, v_nom)
+            return
+
+    def _emergency(self, snap, acts, s_e, v, v_nom) -> None:
+        cfg = self.cfg
+        if self.ev_yield:
+            return
+        ego = snap.ego
+        f = np.array([np.cos(ego.heading), np.sin(ego.heading)])
+        for ev in snap.actors:
+            if ev.kind != "emergency":
+                continue
+            d = ev.position - ego.position
+            if not (-cfg.emergency_detect_range < np.dot(d, f) < 0 and abs(np.cross(f, d)) < 2.5):
+                continue
+            # Move to a side lane (right first) when it is safe.
+            li = ego.lane
+            if li is None:
+                return
+            n = len(snap.road.road_lanes(li[0], li[1]))
+            here = snap.road.lane(li).local_coordinates(ego.position)[0]
+            for side in (1, -1):
+                j = li[2] + side
+                if not 0 <= j < n:
+                    continue
+                lanes = self._target_lanes_at(snap, snap.road.lane((li[0], li[1], j)).position(here, 0.0))
+                rp = self._ramp(v)
+                p_m = ego.position + f * (rp + 2) + side * LANE_SHIFT * np.array([-f[1], f[0]])
+                if lane_safe(cfg, snap, acts, lanes, p_m, (rp + 2) / max(v, 3.0), v):
+                    self.shifts.append(Shift(s_e + 1.0, rp, np.inf, 0.0, side * LANE_SHIFT,
+                                             "emergency"))
+                    self.ev_yield = True
+                    return
+                self.v_align = gap_speed(snap, acts, lanes, v_nom)
+            return
+
+    def _overtake(self, snap, acts, s_e, v, v_nom) -> None:
+        """Obstacles in the own lane: plan and commit a pass (side lane or oncoming lane)."""
+        cfg, plan = self.cfg, self.plan
+        self.pass_target = None
+        if acts.n == 0:
+            return
+        for sh in self.shifts:
+            if sh.kind == "overtake" and s_e < sh.s1 + sh.r_out:
+                return  # one pass at a time
+        base = plan.base + self.shift[:, None] * plan.right
+        cor = corners(acts.pos, acts.yaw, acts.len, acts.wid)
+        sl, lat, _ = plan.project(cor, base, s_e, back=0.0, fwd=cfg.overtake_detect_range)
+        band = EGO_W / 2 + cfg.idm_lateral_margin
+        on = (lat.min(1) < band) & (lat.max(1) > -band)
+        slow = acts.static | ((acts.v < cfg.overtake_slow_share * v_nom) &
+                              np.array([k == "bicycle" for k in acts.kind]))
+        s_min, s_max = sl.min(1), sl.max(1)
+        ahead = (s_min > s_e) & (s_min < s_e + cfg.overtake_detect_range)
+        cand = np.nonzero(on & slow & ahead)[0]
+        if len(cand) == 0:
+            return
+        # Cluster: everything slow/static on or near the path within 15 m of each other.
+        near = np.nonzero(slow & (lat.min(1) < band + 1.5) & (lat.max(1) > -band - 1.5) &
+                          (s_max > s_e))[0]
+        order = near[np.argsort(s_min[near])]
+        first = s_min[cand].min()
+        s_a, s_b = first, first
+        members = []
+        for i in order:
+            if s_min[i] < s_a - 0.5:
+                continue
+            if s_min[i] <= s_b + 15.0:
+                s_b = max(s_b, s_max[i])
+                members.append(int(i))
+        self.pass_target = set(members)
+        lat_min = float(min(lat[i].min() for i in members))
+        lat_max = float(max(lat[i].max() for i in members))
+        moving = float(max(acts.v[i] for i in members))
+        # A nudge within the own lane is enough when the intrusion is shallow.
+        need_left = lat_min - EGO_W / 2 - cfg.overtake_nudge_margin  # shift to the left (< 0)
+        need_right = lat_max + EGO_W / 2 + cfg.overtake_nudge_margin
+        rp = max(cfg.lane_change_ramp_min, cfg.lane_change_ramp_time * max(v, 4.0))
+        if -cfg.overtake_nudge_max < need_left < 0 and moving < 0.5:
+            self.shifts.append(Shift(s_a - cfg.overtake_margin_before - rp, rp, s_b + 2.0, rp,
+                                     need_left, "overtake"))
+            return
+        if 0 < need_right < cfg.overtake_nudge_max and moving < 0.5 and lat_min < -band + 0.6:
+            self.shifts.append(Shift(s_a - cfg.overtake_margin_before - rp, rp, s_b + 2.0, rp,
+                                     need_right, "overtake"))
+            return
+        # A full pass through the left lane.
+        li = snap.ego.lane
+        if li is None:
+            return
+        road = snap.road
+        s0 = max(s_a - cfg.overtake_margin_before - rp, s_e + 1.0)
+        if s0 - s_e > 25.0 and li[2] == 0:
+            return  # decide closer
+        pass_len = s_b - s_a
+        if moving > 0.5:
+            # Moving obstacles: the zone grows while the ego passes them.
+            v_pass = max(v_nom, moving + 3.0)
+            pass_len = (pass_len + 10.0) * v_pass / max(v_pass - moving, 1.0)
+        s1 = s_a + pass_len + cfg.overtake_margin_after
+        if li[2] > 0:
+            # Side lane of a multi-lane road: MOBIL-like gap test, then stay there.
+            here = road.lane(li).local_coordinates(snap.ego.position)[0]
+            lanes = self._target_lanes_at(snap, road.lane((li[0], li[1], li[2] - 1)).position(here, 0.0))
+            s0 = s_e + 1.0
+            t_m, v_m = merge_time(cfg, rp + 1.0, v, v_nom)
+            q = plan.index(s0 + rp)
+            p_m = plan.base[q] - LANE_SHIFT * plan.right[q]
+            if lane_safe(cfg, snap, acts, lanes, p_m, t_m, v_m):
+                self.shifts.append(Shift(s0, rp, np.inf, 0.0, -LANE_SHIFT, "overtake"))
+            else:
+                self.v_align = gap_speed(snap, acts, lanes, v_nom)
+            return
+        oncoming = [x for x in road.road_lanes(li[1], li[0]) if x in plan.route_lanes]
+        if not oncoming:
+            return  # no oncoming lane the route may use
+        zone_end = s1 + rp
+        if self._oncoming_clear(snap, s_e, v, v_nom, zone_end, oncoming):
+            self.shifts.append(Shift(s0, rp, s1, rp, -LANE_SHIFT, "overtake"))
+
+    def _oncoming_clear(self, snap, s_e, v, v_nom, zone_end, oncoming) -> bool:
+        """The ego's time to cover the zone (plus zone_extra) against each oncoming vehicle's
+        time to the zone's end, with a margin growing with its speed. The start of an oncoming
+        lane ahead is where a car may come into view: one there now at the lane's speed limit
+        counts as well."""
+        cfg, plan = self.cfg, self.plan
+        v_go = max(v, 1.0)
+        dist = zone_end - s_e + cfg.overtake_zone_extra
+        t_acc = max(v_nom - v_go, 0.0) / cfg.idm_acc
+        d_acc = v_go * t_acc + 0.5 * cfg.idm_acc * t_acc ** 2
+        t_ego = (np.sqrt(v_go ** 2 + 2 * cfg.idm_acc * dist) - v_go) / cfg.idm_acc \
+            if dist < d_acc else t_acc + (dist - d_acc) / v_nom
+        p_end = plan.base[plan.index(zone_end)]
+        f_end = plan.fwd[plan.index(zone_end)]
+        for a in snap.actors:
+            if a.kind not in VEHICLE_KINDS | {"bicycle"}:
+                continue
+            hv = np.array([np.cos(a.heading), np.sin(a.heading)])
+            if np.dot(hv, f_end) > -0.5:
+                continue  # not oncoming
+            d_end = float(np.dot(a.position - p_end, f_end))  # > 0: beyond the zone end
+            if d_end < -(zone_end - s_e + 5.0):
+                continue  # already passed the ego
+            if d_end < 0 and a.speed < 0.1:
+                return False  # standing in the zone
+            t_o = d_end / max(a.speed, 0.1)
+            if t_o < t_ego + cfg.overtake_time_margin + cfg.overtake_time_margin_per_mps * a.speed:
+                return False
+        for li in oncoming:
+            ln = snap.road.lane(li)
+            first = li
+            # Back along the lanes that feed it to where traffic enters the map.
+            for _ in range(5):
+                prev = [x for x in snap.road.lanes if x[1] == first[0] and x[2] == first[2]
+                        and x[0] != first[1]]
+                if not prev:
+                    break
+                first = prev[0]
+            p0 = snap.road.lane(first).position(0.0, 0.0)
+            d_end = float(np.dot(p0 - p_end, f_end))
+            if d_end < 0:
+                continue
+            vl = ln.speed_limit or v_nom
+            if d_end / vl < t_ego + cfg.overtake_time_margin + cfg.overtake_time_margin_per_mps * vl:
+                return False
+        return True
+
+    def _compute_shift(self) -> np.ndarray:
+        s = self.plan.s
+        sh = np.zeros(self.plan.P)
+        for b in self.bridges:
+            if b.state in ("deferred", "released"):
+                # Offset from the old lane: the path's own (lin) against the planned one.
+                lin = b.D * np.clip((s - b.s_a) / max(b.s_b - b.s_a, 1.0), 0, 1)
+                if b.state == "released":
+                    off = b.D * ramp((s - b.s_go) / b.ramp)
+                else:
+                    # Waiting: lean towards the target lane (an indicator highway-env's traffic
+                    # understands: a car within lane width / 2 + 1 m of its lane is a leader).
+                    nudge = np.sign(b.D) * min(self.cfg.lane_change_nudge, abs(b.D))
+                    off = nudge * ramp((s - b.s_a + 3.0) / self.cfg.lane_change_ramp_min)
+                sh += off - lin
+        for x in self.shifts:
+            up = ramp((s - x.s0) / max(x.r_in, 1e-3))
+            down = 1.0 if not np.isfinite(x.s1) else 1.0 - ramp((s - x.s1) / max(x.r_out, 1e-3))
+            sh += x.offset * up * down
+        return sh
