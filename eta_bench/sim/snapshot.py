@@ -87,8 +87,8 @@ class LaneGeometry:
         return p + lateral * np.array([-np.sin(h), np.cos(h)])
 
     def heading_at(self, s: float) -> float:
-        k = int(np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.s) - 2))
-        return float(self.headings[k])
+        k = int(np.searchsorted(self.s, s, side="right")) - 1
+        return float(self.headings[min(max(k, 0), len(self.s) - 2)])
 
     def local_coordinates(self, p) -> tuple[float, float]:
         """(s, lateral) [m] of a point; lateral positive to the right. Beyond the ends, along the
@@ -314,6 +314,7 @@ class SnapshotBuilder:
                           brake_lights=bool(along < -BRAKE_LIGHT_DECEL))
 
     def _walker_lane(self, a):
+        """The lane a walker or prop stands on (centre within the lane's width), else None."""
         li = self.road.closest_lane(a.position, float(a.heading))
         ln = self.road.lane(li)
         return li if ln.on_lane(a.position, WALKER_LANE_MARGIN) else None
@@ -329,7 +330,7 @@ class SnapshotBuilder:
             if a is not world.ego:
                 acts.append(self._actor(a, ac.actor_kind(a), t, _lane_of(a)))
         for a in world.road.objects:
-            acts.append(self._actor(a, ac.actor_kind(a), t, None))
+            acts.append(self._actor(a, ac.actor_kind(a), t, self._walker_lane(a)))
         for a in world.walkers:
             acts.append(self._actor(a, a.kind, t, self._walker_lane(a)))
         lights = tuple(LightState(int(tl.light_id), self._light_since[tl.light_id][0],

@@ -145,23 +145,23 @@ def follow_lane(snap: Snapshot, a: ActorState, t: np.ndarray) -> tuple[np.ndarra
         p, _ = ctrv(a.position, a.heading, a.speed, 0.0 if a.speed < 0.05 else a.yaw_rate, t)
         return p[0], [a.lane] if a.lane is not None else []
     lanes = lane_sequence(road, a.lane)
-    dist = a.speed * t
+    dist = a.speed * np.asarray(t, dtype=float)
     gap = red_line_gap(snap, a)
     if gap is not None:
         dist = np.minimum(dist, max(gap, 0.0))
-    segs, off = [], 0.0
-    for li in lanes:
+    # The lanes' centre polylines joined from the car's arc length on. Shape: (K, 2)
+    first = road.lane(lanes[0])
+    keep = first.s > s0
+    pts = [first.position(s0, 0.0)[None], first.points[keep]]
+    cum = [np.array([0.0]), first.s[keep] - s0]
+    off = first.length - s0
+    for li in lanes[1:]:
         g = road.lane(li)
-        start = s0 if li == lanes[0] else 0.0
-        segs.append((g, start, off))
-        off += g.length - start
-    pts = []
-    for dd in dist:
-        for g, start, o in segs:
-            if dd <= o + g.length - start or g is segs[-1][0]:
-                pts.append(g.position(start + dd - o, 0.0))
-                break
-    return np.array(pts), lanes
+        pts.append(g.points[1:])
+        cum.append(off + g.s[1:])
+        off += g.length
+    P, S = np.concatenate(pts), np.concatenate(cum)
+    return np.stack([np.interp(dist, S, P[:, 0]), np.interp(dist, S, P[:, 1])], 1), lanes
 
 
 def ego_boxes(cfg: ExpertConfig, plan: RoutePlan, path, s_e, v, horizon):

@@ -342,14 +342,14 @@ class LateralPlanner:
         if not oncoming:
             return  # no oncoming lane the route may use
         zone_end = s1 + rp
-        if self._oncoming_clear(snap, s_e, v, v_nom, zone_end, oncoming):
+        if self._oncoming_clear(snap, s_e, v, v_nom, zone_end):
             self.shifts.append(Shift(s0, rp, s1, rp, -LANE_SHIFT, "overtake"))
 
-    def _oncoming_clear(self, snap, s_e, v, v_nom, zone_end, oncoming) -> bool:
+    def _oncoming_clear(self, snap, s_e, v, v_nom, zone_end) -> bool:
         """The ego's time to cover the zone (plus zone_extra) against each oncoming vehicle's
-        time to the zone's end, with a margin growing with its speed. The start of an oncoming
-        lane ahead is where a car may come into view: one there now at the lane's speed limit
-        counts as well."""
+        time to the zone's end, with a margin growing with its speed. Only vehicles there now
+        count: one that enters the map at the oncoming lane's start after the ego committed is
+        not foreseen."""
         cfg, plan = self.cfg, self.plan
         v_go = max(v, 1.0)
         dist = zone_end - s_e + cfg.overtake_zone_extra
@@ -372,23 +372,6 @@ class LateralPlanner:
                 return False  # standing in the zone
             t_o = d_end / max(a.speed, 0.1)
             if t_o < t_ego + cfg.overtake_time_margin + cfg.overtake_time_margin_per_mps * a.speed:
-                return False
-        for li in oncoming:
-            ln = snap.road.lane(li)
-            first = li
-            # Back along the lanes that feed it to where traffic enters the map.
-            for _ in range(5):
-                prev = [x for x in snap.road.lanes if x[1] == first[0] and x[2] == first[2]
-                        and x[0] != first[1]]
-                if not prev:
-                    break
-                first = prev[0]
-            p0 = snap.road.lane(first).position(0.0, 0.0)
-            d_end = float(np.dot(p0 - p_end, f_end))
-            if d_end < 0:
-                continue
-            vl = ln.speed_limit or v_nom
-            if d_end / vl < t_ego + cfg.overtake_time_margin + cfg.overtake_time_margin_per_mps * vl:
                 return False
         return True
 

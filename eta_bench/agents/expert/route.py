@@ -84,7 +84,7 @@ class RoutePlan:
         return float(self.s[i]) if d[i] <= tol else None
 
     def index(self, s: float) -> int:
-        return int(np.clip(s, 0, self.P - 1))
+        return min(max(int(s), 0), self.P - 1)
 
     def locate(self, pos: np.ndarray, progress: float) -> float:
         """The ego's route s [m] on the (unshifted) base path near the route progress."""

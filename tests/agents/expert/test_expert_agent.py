@@ -1,4 +1,4 @@
-"""The expert on small real scenarios: lights, stop signs, pedestrians, a vanilla route."""
+"""The whole expert on small real scenarios: lights, stop signs, pedestrians, passes, turns."""
 from __future__ import annotations
 
 import numpy as np

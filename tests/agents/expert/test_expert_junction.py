@@ -1,0 +1,69 @@
+"""Junction layer: where the ego waits, and whether a crossing car keeps it waiting."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from conftest import snapshot_of
+from test_expert_forecast import actor
+
+from eta_bench.agents.expert import junction as jc
+from eta_bench.agents.expert.route import RoutePlan
+from eta_bench.sim.roads import LANE_WIDTH
+
+
+def _setup(cfg, turn="left"):
+    snap = snapshot_of("VanillaNonSignalizedTurn", {"turn": turn})
+    snap = dataclasses.replace(snap, actors=())
+    plan = RoutePlan(cfg, snap)
+    (gate,) = jc.junction_gates(cfg, plan, snap)
+    return snap, plan, gate
+
+
+def test_gate_and_conflict_point(cfg):
+    snap, plan, gate = _setup(cfg)
+    assert 0.0 < gate.s_in < gate.s_out < plan.s[-1] and not gate.signalised
+    assert gate.s_in - 10.0 <= gate.s_conflict <= gate.s_out
+    # At the conflict point the ego's centre comes within highway-env's reach of another lane.
+    p = plan.base[plan.index(gate.s_conflict)]
+    d = min(abs(snap.road.lane(li).local_coordinates(p)[1]) for li in snap.road.lanes
+            if snap.road.lane(li).on_lane(p, 5.0) and li not in {leg.lane for leg in plan.legs})
+    assert d < 0.5 * LANE_WIDTH + 1.0 + cfg.junction_conflict_margin + 0.5
+
+
+def test_clear_without_traffic_and_not_with_a_crossing_car(cfg):
+    snap, plan, gate = _setup(cfg)
+    s_e = gate.s_in - 8.0
+    assert jc.junction_clear(cfg, plan, snap, plan.base, s_e, 5.0, 8.0, gate.s_out)
+    # A car on another arm's approach, timed to reach the ego's path in the box when the ego does.
+    k = plan.index(0.5 * (gate.s_in + gate.s_out))
+    conflict = plan.base[k]
+    for arm, li in dict(snap.road.junctions[0].approaches).items():
+        ln = snap.road.lane(li)
+        if li == snap.ego.lane:
+            continue
+        end = ln.position(ln.length, 0.0)
+        if np.linalg.norm(end - conflict) > 25.0:
+            continue
+        t_ego = (plan.s[k] - s_e) / 6.0
+        dist = t_ego * 8.0 - np.linalg.norm(end - conflict)
+        p = ln.position(ln.length - dist, 0.0)
+        car = actor(*p, heading=ln.heading_at(ln.length - dist), speed=8.0, lane=li)
+        busy = dataclasses.replace(snap, actors=(car,))
+        if not jc.junction_clear(cfg, plan, busy, plan.base, s_e, 5.0, 8.0, gate.s_out):
+            break
+    else:
+        raise AssertionError("no crossing car kept the ego waiting")
+    # The same car far away (beyond the forecast's reach) does not.
+    far = dataclasses.replace(car, x=car.x - 200.0 * np.cos(car.heading),
+                              y=car.y - 200.0 * np.sin(car.heading))
+    assert jc.junction_clear(cfg, plan, dataclasses.replace(snap, actors=(far,)), plan.base, s_e,
+                             5.0, 8.0, gate.s_out)
+
+
+def test_gate_limit_stops_short_of_the_conflict(cfg):
+    snap, plan, gate = _setup(cfg)
+    s_e = gate.s_in - 20.0
+    assert jc.gate_limits(cfg, plan, snap, [gate], lambda s: False, plan.base, s_e, 5.0, 8.0) == []
+    # A stop sign not yet served: the sign's own line holds the ego, not the gate.
+    assert jc.gate_limits(cfg, plan, snap, [gate], lambda s: True, plan.base, s_e, 5.0, 8.0) == []

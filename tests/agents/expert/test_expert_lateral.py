@@ -1,0 +1,68 @@
+"""Lane-change and overtake layer: merge timing, gap tests, the route's lane changes, shifts."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import snapshot_of
+from test_expert_forecast import actor
+
+from eta_bench.agents.expert import lateral as lt
+from eta_bench.agents.expert.forecast import actors_near
+from eta_bench.agents.expert.route import RoutePlan
+
+
+def test_merge_time_known_answers(cfg):
+    a = cfg.idm_acc
+    # From standing over 4 m at a: t = sqrt(2 d / a).
+    t, v = lt.merge_time(cfg, 4.0, 0.0, 20.0)
+    assert t == pytest.approx(np.sqrt(8.0 / a)) and v == pytest.approx(a * t)
+    # Already at the nominal speed: d / v.
+    t, v = lt.merge_time(cfg, 30.0, 10.0, 10.0)
+    assert t == pytest.approx(3.0) and v == 10.0
+
+
+def test_lane_safe_against_cars_in_the_target_lane(cfg):
+    snap = snapshot_of("SequentialLaneChange")
+    snap = dataclasses.replace(snap, actors=())
+    ego = snap.ego
+    a, b, i = ego.lane
+    lanes = snap.road.road_lanes(a, b)
+    other = next(li for li in lanes if li != ego.lane)
+    ln = snap.road.lane(other)
+    s0, _ = ln.local_coordinates(ego.position)
+    p_m = ln.position(s0 + 15.0, 0.0)
+    assert lt.lane_safe(cfg, snap, actors_near(snap, ego.position, 60.0), {other}, p_m, 1.5, 10.0)
+    beside = actor(*ln.position(s0, 0.0), heading=ln.heading_at(s0), speed=10.0, lane=other)
+    s2 = dataclasses.replace(snap, actors=(beside,))
+    assert not lt.lane_safe(cfg, s2, actors_near(s2, ego.position, 60.0), {other}, p_m, 1.5, 10.0)
+    # The same car beside the ego, when the target is the lane on the other side: no matter.
+    assert lt.lane_safe(cfg, s2, actors_near(s2, ego.position, 60.0), {("x", "y", 9)}, p_m, 1.5,
+                        10.0)
+    far = actor(*ln.position(s0 + 80.0, 0.0), heading=ln.heading_at(s0), speed=12.0, lane=other)
+    s3 = dataclasses.replace(snap, actors=(far,))
+    assert lt.lane_safe(cfg, s3, actors_near(s3, ego.position, 90.0), {other}, p_m, 1.5, 10.0)
+
+
+def test_route_lane_changes_become_bridges(cfg):
+    snap = snapshot_of("HighwayExit")
+    plan = RoutePlan(cfg, snap)
+    bridges = lt.route_bridges(cfg, plan)
+    changes = [g for g in plan.legs if g.command in (5, 6)]
+    assert len(bridges) == len(changes) > 0
+    for br in bridges:
+        assert br.s_early <= br.s_a < br.s_b <= br.deadline
+        assert abs(abs(br.D) - 3.5) < 0.5
+
+
+def test_shifts_ramp_in_and_out(cfg):
+    snap = snapshot_of("ParkingCutIn")
+    plan = RoutePlan(cfg, snap)
+    lp = lt.LateralPlanner(cfg, plan)
+    lp.bridges = []
+    lp.shifts = [lt.Shift(20.0, 10.0, 50.0, 10.0, -3.5)]
+    sh = lp._compute_shift()
+    assert sh[plan.index(19.0)] == 0.0 and sh[plan.index(25.0)] == pytest.approx(-1.75)
+    assert np.allclose(sh[plan.index(30.0):plan.index(50.0) + 1], -3.5)
+    assert sh[plan.index(55.0)] == pytest.approx(-1.75) and sh[plan.index(61.0)] == 0.0

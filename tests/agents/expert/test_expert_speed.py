@@ -1,0 +1,78 @@
+"""Longitudinal layer: IDM, stopping speeds, hazard caps, stop-sign memory, leaders."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import snapshot_of
+
+from eta_bench.agents.expert import speed
+from eta_bench.agents.expert.forecast import actors_near, stop_speed
+from eta_bench.agents.expert.route import RoutePlan
+
+
+def test_idm_known_answers(cfg):
+    # Free road at the desired speed: no acceleration.
+    assert speed.idm(cfg, 10.0, 10.0, 1e6, 0.0, 0.0, 0.0) == pytest.approx(0.0, abs=1e-9)
+    # Standing, free road: full acceleration a.
+    assert speed.idm(cfg, 0.0, 10.0, 1e6, 0.0, 0.0, 0.0) == pytest.approx(cfg.idm_acc)
+    # Standing at exactly the standstill gap behind a standing leader: a (1 - 0 - 1) = 0.
+    assert speed.idm(cfg, 0.0, 10.0, 4.0, 0.0, 4.0, 1.0) == pytest.approx(0.0, abs=1e-9)
+    # At 10 m/s, 20 m behind a standing leader: s* = 4 + 10 + 100 / (2 sqrt(a b)).
+    s_star = 4.0 + 10.0 * 1.0 + 10.0 * 10.0 / (2 * np.sqrt(cfg.idm_acc * cfg.idm_decel))
+    want = cfg.idm_acc * (1 - (10 / 12) ** cfg.idm_delta - (s_star / 20.0) ** 2)
+    assert speed.idm(cfg, 10.0, 12.0, 20.0, 0.0, 4.0, 1.0) == pytest.approx(want)
+
+
+def test_stop_speed_stops_within_the_room():
+    for room in (0.5, 5.0, 30.0):
+        v = stop_speed(room, 4.0, 0.3)
+        assert v * 0.3 + v * v / (2 * 4.0) == pytest.approx(room)
+    assert stop_speed(-3.0, 4.0, 0.3) == 0.0
+
+
+def test_hazard_cap_takes_the_nearest_and_keeps_a_floor(cfg):
+    s_e = 0.0
+    far = (40.0, 0.3, "pedestrian", 7)
+    near = (12.0, 0.3, "pedestrian", 8)
+    v, why = speed.hazard_cap(cfg, [far, near], s_e)
+    room = 12.0 - 0.3 - 2.5 - cfg.walker_margin
+    assert v == pytest.approx(max(stop_speed(room, cfg.walker_decel, cfg.walker_reaction),
+                                  cfg.walker_min_speed))
+    assert why == "kerb:pedestrian:8"
+    v, _ = speed.hazard_cap(cfg, [(3.0, 0.3, "pedestrian", 8)], s_e)
+    assert v == cfg.walker_min_speed
+    v, why = speed.hazard_cap(cfg, [(3.0, 0.0, "vehicle", 9)], s_e)
+    assert v == cfg.cut_in_min_speed and why.startswith("cut_in")
+    assert speed.hazard_cap(cfg, [], s_e) is None
+
+
+def test_stop_sign_is_served_after_standing(cfg):
+    snap = snapshot_of("VanillaNonSignalizedTurnEncounterStopsign", {"turn": "straight"})
+    plan = RoutePlan(cfg, snap)
+    (i, s_line), = plan.signs
+    mem = speed.SignMemory()
+    front = s_line - 1.0
+    ticks = 0
+    while mem.sign_limits(cfg, plan, front, 0.0, 5.0, 0.05):
+        ticks += 1
+        assert ticks < 100
+    assert ticks * 0.05 >= 1.25 and i in mem.stop_done
+    assert not mem.pending_before(plan, s_line + 5.0)
+    # Moving past the line without standing does not serve it.
+    mem = speed.SignMemory()
+    for _ in range(50):
+        assert mem.sign_limits(cfg, plan, front, 3.0, 5.0, 0.05)
+    assert mem.pending_before(plan, s_line + 5.0)
+
+
+def test_leaders_on_the_path(cfg):
+    snap = snapshot_of("HardBreakRoute")
+    plan = RoutePlan(cfg, snap)
+    acts = actors_near(snap, snap.ego.position, 80.0)
+    lead = speed.leaders(cfg, plan, acts, plan.base, 0.0)
+    assert lead, "the lead car is on the path"
+    gap, vl, i, static = min(lead)
+    a = acts.states[i]
+    assert gap == pytest.approx(plan.project(a.position[None], plan.base, 0.0)[0][0]
+                                - a.length / 2 - 2.5, abs=0.2)
+    assert not static and vl == pytest.approx(a.speed, abs=0.1)
