@@ -126,6 +126,7 @@ def test_unprivileged_agents_get_no_snapshot():
     assert env.observation((), privileged=False).snapshot is None
 
 
+@pytest.mark.slow
 def test_kinematics_by_difference_over_one_tick():
     """Acceleration and yaw rate are the change of velocity and heading over the last tick;
     brake lights are on while decelerating."""
@@ -199,6 +200,7 @@ def test_road_map_matches_the_lanes():
     assert snap.road.closest_lane(env.world.ego.position) == env.world.ego.lane_index
 
 
+@pytest.mark.slow
 def test_the_privileged_example_agent_reads_the_snapshot():
     """examples/privileged_agent.py brakes behind the lead car of HardBreakRoute by the snapshot."""
     from pathlib import Path

@@ -4,6 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # each drives whole routes
+
 from eta_bench.agents.base import load_agent
 from eta_bench.agents.expert import ExpertAgent, ExpertConfig
 from eta_bench.record import EventKind
