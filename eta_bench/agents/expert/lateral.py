@@ -269,6 +269,7 @@ class LateralPlanner:
             return
         for sh in self.shifts:
             if sh.kind == "overtake" and s_e < sh.s1 + sh.r_out:
+                self._maybe_abort(snap, acts, sh, s_e, v, v_nom)
                 return  # one pass at a time
         base = plan.base + self.shift[:, None] * plan.right
         cor = corners(acts.pos, acts.yaw, acts.len, acts.wid)
@@ -345,14 +346,39 @@ class LateralPlanner:
         if self._oncoming_clear(snap, s_e, v, v_nom, zone_end):
             self.shifts.append(Shift(s0, rp, s1, rp, -LANE_SHIFT, "overtake"))
 
-    def _oncoming_clear(self, snap, s_e, v, v_nom, zone_end) -> bool:
+    def _maybe_abort(self, snap, acts, sh: Shift, s_e, v, v_nom) -> None:
+        """A pass through the oncoming lane that an oncoming vehicle now blocks (one that came
+        into view after the ego committed): back into the own lane where it is free beside the
+        ego and over the ramp back, instead of meeting that vehicle head-on."""
+        cfg, plan = self.cfg, self.plan
+        if not np.isfinite(sh.s1) or sh.offset > 0 or not sh.s0 <= s_e < sh.s1:
+            return
+        if self._oncoming_clear(snap, s_e, v, v_nom, sh.s1 + sh.r_out, extra=0.0):
+            return
+        if acts.n:
+            cor = corners(acts.pos, acts.yaw, acts.len, acts.wid)
+            sl, lat, _ = plan.project(cor, plan.base, s_e, back=EGO_L, fwd=sh.r_out + 2 * EGO_L)
+            band = EGO_W / 2 + cfg.idm_lateral_margin
+            inside = (lat.min(1) < band) & (lat.max(1) > -band)
+            # Slow obstacles may stay just behind the ego's rear: it returns ahead of them.
+            span = (sl.max(1) > s_e - EGO_L / 2 - 1.0) & (sl.min(1) < s_e + sh.r_out + EGO_L)
+            if np.any(inside & span):
+                return  # the own lane is not free there yet
+        own = snap.road.closest_lane(plan.base[plan.index(s_e)])
+        t_m, v_m = merge_time(cfg, sh.r_out, v, v_nom)
+        if not lane_safe(cfg, snap, acts, feeding_lanes(snap.road, own), plan.base[
+                plan.index(s_e + sh.r_out)], t_m, v_m):
+            return
+        sh.s1 = s_e + 1.0
+
+    def _oncoming_clear(self, snap, s_e, v, v_nom, zone_end, extra: float | None = None) -> bool:
         """The ego's time to cover the zone (plus zone_extra) against each oncoming vehicle's
         time to the zone's end, with a margin growing with its speed. Only vehicles there now
         count: one that enters the map at the oncoming lane's start after the ego committed is
         not foreseen."""
         cfg, plan = self.cfg, self.plan
         v_go = max(v, 1.0)
-        dist = zone_end - s_e + cfg.overtake_zone_extra
+        dist = zone_end - s_e + (cfg.overtake_zone_extra if extra is None else extra)
         t_acc = max(v_nom - v_go, 0.0) / cfg.idm_acc
         d_acc = v_go * t_acc + 0.5 * cfg.idm_acc * t_acc ** 2
         t_ego = (np.sqrt(v_go ** 2 + 2 * cfg.idm_acc * dist) - v_go) / cfg.idm_acc \
