@@ -1,8 +1,10 @@
-"""The expert on small real scenarios: lights, stop signs, pedestrians, a vanilla route."""
+"""The whole expert on small real scenarios: lights, stop signs, pedestrians, passes, turns."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
+
+pytestmark = pytest.mark.slow  # each drives whole routes
 
 from eta_bench.agents.base import load_agent
 from eta_bench.agents.expert import ExpertAgent, ExpertConfig
