@@ -155,7 +155,7 @@ def test_kinematics_by_difference_over_one_tick():
 
 
 def test_light_state_and_time_held():
-    env = _env("VanillaSignalizedTurnEncounterRedLight", {"turn": "right", "red_left": 10.0})
+    env = _env("VanillaSignalizedTurnEncounterRedLight", {"turn": "right"})
 
     class Stand:
         def act(self, obs):
