@@ -128,6 +128,26 @@ def cmd_leaderboard(a) -> int:
     return 0
 
 
+def cmd_report(a) -> int:
+    import warnings
+
+    from eta_bench.report import build_site, serve
+
+    for p in a.results:
+        if not os.path.exists(p):
+            raise UsageError(f"results not found: {p}")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = build_site(a.results, a.out, comfort_mode=a.comfort, mixed_versions=a.mixed_versions,
+                         n_routes=a.n_routes)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    print(f"site: {out / 'index.html'}")
+    if a.serve is not None:
+        serve(out, a.serve)
+    return 0
+
+
 def cmd_check(a) -> int:
     from eta_bench.regress import check, format_check_table, make_baseline, save_baseline
 
@@ -298,6 +318,16 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--mixed-versions", action="store_true",
                     help="allow rows of different world versions in one table, each marked")
     lb.set_defaults(fn=cmd_leaderboard)
+
+    rep = sub.add_parser("report", help="a static results site: leaderboard, runs, routes, comparisons")
+    rep.add_argument("results", nargs="+", help="results.json files or folders holding them")
+    rep.add_argument("--out", required=True, help="folder to write the site into (index.html)")
+    rep.add_argument("--serve", type=int, metavar="PORT", help="then serve it on localhost:PORT")
+    rep.add_argument("--n-routes", type=int, help="suite size for files that do not say it")
+    rep.add_argument("--comfort", choices=("b2d", "physical"), default="b2d")
+    rep.add_argument("--mixed-versions", action="store_true",
+                     help="allow rows of different world versions in one table, each marked")
+    rep.set_defaults(fn=cmd_report)
 
     c = sub.add_parser("check", help="regression check of DS and ability scores against a baseline")
     c.add_argument("--results", required=True, help="results.json or run folder")
