@@ -38,3 +38,15 @@ def site(two_runs, tmp_path_factory) -> Path:
     from eta_bench.report import build_site
 
     return build_site([str(p) for p in two_runs], tmp_path_factory.mktemp("site") / "site")
+
+
+# A cruise run on the smoke suite in world 2 (`eta-bench run --agent cruise --suite smoke`),
+# results only: two routes failed, three completed.
+SMOKE = Path(__file__).parent / "data" / "cruise_smoke"
+
+
+@pytest.fixture(scope="session")
+def smoke_site(tmp_path_factory) -> Path:
+    from eta_bench.report import build_site
+
+    return build_site([str(SMOKE)], tmp_path_factory.mktemp("smoke_site") / "site")
