@@ -46,6 +46,10 @@ function applyFilters(table, selects) {
 
 document.addEventListener("DOMContentLoaded", () => {
   document.querySelectorAll("table.sortable").forEach(makeSortable);
+  document.querySelectorAll("video").forEach((v) => {
+    const note = v.nextElementSibling && v.nextElementSibling.querySelector(".video-note");
+    if (note) v.addEventListener("error", () => { note.hidden = false; });
+  });
   document.querySelectorAll("table.filterable").forEach((table) => {
     const selects = Array.from(document.querySelectorAll("select[data-filter]"));
     selects.forEach((s) => s.addEventListener("change", () => applyFilters(table, selects)));
