@@ -118,3 +118,34 @@ def test_worlds_are_not_mixed_unless_asked(tmp_path):
     assert res.returncode == 0, res.stderr
     index = (tmp_path / "site" / "index.html").read_text(encoding="utf-8")
     assert "cruise [world 1]" in index and "cruise [world 2]" in index
+
+
+@pytest.mark.slow
+def test_serve_serves_the_site(tmp_path):
+    import socket
+    import time
+    import urllib.request
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    src = cut(WORLD_V1 / "cruise_bench2drive220" / "results.json", tmp_path / "run", n=2)
+    proc = subprocess.Popen([sys.executable, "-m", "eta_bench.cli", "report", src, "--out",
+                             tmp_path / "site", "--serve", str(port)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/index.html", timeout=5) as r:
+                    page = r.read().decode()
+                break
+            except OSError:
+                assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+                time.sleep(0.5)
+        assert page == (tmp_path / "site" / "index.html").read_text(encoding="utf-8")
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/static/site.js", timeout=5) as r:
+            assert b"makeSortable" in r.read()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
