@@ -30,13 +30,14 @@ class Route:
     index: int  # position in the run's route list
     record: dict
     seed: str  # seed label (file#repK)
-    seed_index: int
+    seed_index: int  # the repetition within its results file (`--seeds`)
+    seed_no: int  # the seed's position among its run's seeds (files and repetitions)
     results_dir: Path
     world_version: int | None
 
     @property
     def key(self) -> tuple[str, int]:
-        return record_route(self.record), self.seed_index
+        return record_route(self.record), self.seed_no
 
     @property
     def route(self) -> str:
@@ -80,7 +81,9 @@ class Route:
 
     @property
     def page(self) -> str:
-        return f"run{self.run}/route_{_safe(self.record.get('save_name') or self.record['route_id'])}.html"
+        name = _safe(self.record.get("save_name") or self.record["route_id"])
+        seed = f"_seed{self.seed_no}" if self.seed_no else ""
+        return f"run{self.run}/route_{name}{seed}.html"
 
     def metric_info_path(self) -> Path:
         return self.results_dir / str(self.record.get("save_name")) / METRIC_INFO_NAME
@@ -211,12 +214,12 @@ def load_runs(paths: Sequence[str], comfort_mode: str = "b2d", mixed_versions: b
     runs = []
     for i, (row, g) in enumerate(zip(rows, groups)):
         run = Run(i, row, g)
-        for seed, recs in g.seeds.items():
+        for seed_no, (seed, recs) in enumerate(g.seeds.items()):
             path = Path(seed.rsplit("#", 1)[0])
             for rec in recs.values():
                 eta = rec.get("eta_bench") or {}
                 k = int(eta.get("seed_index", _rep(rec["route_id"])))
-                run.routes.append(Route(i, len(run.routes), rec, seed, k, path.parent,
+                run.routes.append(Route(i, len(run.routes), rec, seed, k, seed_no, path.parent,
                                         record_world_version(rec)))
         for f in g.files:
             try:
@@ -236,7 +239,7 @@ def _rep(route_id: str) -> int:
 
 
 def differences(a: Run, b: Run, ds: float = COMPARE_DS) -> list[tuple[Route, Route]]:
-    """Routes both runs drove (same route, same seed index) that differ in status or by more
+    """Routes both runs drove (same route, same seed: its position among the run's seeds) that differ in status or by more
     than `ds` DS points."""
     mine = {r.key: r for r in a.routes}
     out = []

@@ -108,7 +108,7 @@ def _write_run(env: jinja2.Environment, run: Run, out: Path) -> None:
     d.mkdir(parents=True, exist_ok=True)
     by_kind, by_type = run.lost_by("kind"), run.lost_by("type")
     plots.ds_lost(by_kind, by_type, d / "ds_lost.svg")
-    routes = sorted(run.routes, key=lambda r: (r.route, r.seed_index))
+    routes = sorted(run.routes, key=lambda r: (r.route, r.seed_no))
     (d / "index.html").write_text(env.get_template("run.html").render(
         root="../", title=run.name, run=run, routes=routes, by_kind=by_kind, by_type=by_type,
         types=sorted({r.type for r in routes}), statuses=sorted({r.status for r in routes}),

@@ -149,3 +149,16 @@ def test_serve_serves_the_site(tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+
+
+def test_seeds_in_separate_files_get_their_own_route_pages(tmp_path):
+    from eta_bench.report.site import build_site
+
+    src = WORLD_V1 / "cruise_bench2drive220" / "results.json"
+    a, b = cut(src, tmp_path / "s0", n=3), cut(src, tmp_path / "s1", n=3)
+    run, = load_runs([str(a), str(b)])
+    assert run.row["seeds"] == 2 and len(run.routes) == 6
+    assert len({r.page for r in run.routes}) == 6
+    site = build_site([str(a), str(b)], tmp_path / "site")
+    assert all((site / r.page).is_file() for r in run.routes)
+    assert (site / "run0" / "index.html").read_text(encoding="utf-8").count('<tr class="row"') == 6
