@@ -239,8 +239,8 @@ def _rep(route_id: str) -> int:
 
 
 def differences(a: Run, b: Run, ds: float = COMPARE_DS) -> list[tuple[Route, Route]]:
-    """Routes both runs drove (same route, same seed: its position among the run's seeds) that differ in status or by more
-    than `ds` DS points."""
+    """Routes both runs drove (same route, same seed: its position among the run's seeds) that
+    differ in status or by more than `ds` DS points."""
     mine = {r.key: r for r in a.routes}
     out = []
     for r in b.routes:

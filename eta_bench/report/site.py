@@ -136,7 +136,8 @@ def _write_route(env: jinja2.Environment, run: Run, r: Route, suite: str, out: P
         video = stem + ".mp4"
     eta = r.record.get("eta_bench") or {}
     page.write_text(env.get_template("route.html").render(
-        root="../", title=f"{run.name}: {r.route}", run=run, r=r, bev=bev, route_drawn=route_xy is not None, speed=speed, video=video,
+        root="../", title=f"{run.name}: {r.route}", run=run, r=r, bev=bev,
+        route_drawn=route_xy is not None, speed=speed, video=video,
         marks=marks, lost=r.ds_lost(), rerun=r.rerun(run.config, suite), detail=eta.get("detail"),
         meta=r.record.get("meta") or {}, eta=eta), encoding="utf-8")
 
