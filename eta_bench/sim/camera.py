@@ -52,6 +52,7 @@ import cv2
 import numpy as np
 
 from eta_bench.sim import appearance as ap
+from eta_bench.sim import raster
 from eta_bench.sim import scene as sc
 from eta_bench.sim import weather as wx
 
@@ -461,6 +462,8 @@ class _GroundCache(NamedTuple):
     bb_max: np.ndarray
     reach: np.ndarray  # (P, 5) culling thresholds against Camera._planes: radius, minus the near plane
     lit: list | None = None  # per exposure level, the lit colour of each batch
+    order_a: np.ndarray | None = None  # order as an array
+    poly_lit: list | None = None  # per exposure level, (P, 3) uint8 the lit colour of each polygon
 
 
 def _draw_batches(order: list, bbox: np.ndarray, colors: list, layers: np.ndarray) -> list:
@@ -535,6 +538,7 @@ SCENERY_SLACK = 8.0  # [m] margin of the scenery chosen for drawing, see Camera.
 LOD_PX = 0.8  # [px] solids whose diagonal projects smaller than this are not drawn
 FACE_LOD_PX2 = 0.5  # [px2] faces smaller than this are not drawn
 DECAL_LOD_PX = 1.5  # [px] plain decals spanning less than this are not drawn (lamps always are)
+_LOD = np.array([FACE_LOD_PX2, DECAL_LOD_PX, GLOW_MIN_RADIUS_PX])
 _FACE_NZ = np.array([0.0, 0.0, 0.0, 0.0, 1.0, -1.0])  # vertical component of each face's normal
 _EMISSIVE_NAMES = tuple(ap.EMISSIVE_RGB)
 _EM = {n: i for i, n in enumerate(_EMISSIVE_NAMES)}
@@ -592,11 +596,13 @@ class Camera:
         self._looks: dict = {}  # tuple of looks -> packed parts and decals
         self._ground_list: tuple | None = None
         self._scenery_sel: tuple | None = None
+        self._dec_cache: tuple | None = None
         self._hv = int(np.clip(math.ceil(cfg.horizon_v - 0.5), 0, cfg.height))
         self._f = f = cfg.focal_px
         # _pixels computes the fixed point (u - 0.5) * 2^SHIFT as x * _f16 / z + _c16.
         self._f16 = f * _SCALE
         self._c16 = np.array([cfg.width / 2.0 - 0.5, cfg.height / 2.0 - 0.5]) * _SCALE
+        self._cam = np.array([self._f16, self._c16[0], self._c16[1]])
         # Planes bounding the view in the camera frame, unit normals pointing out: a point p is
         # outside when n . p > 0 (right, left, bottom, top sides; last, z > 0: n . p + NEAR_PLANE
         # > 0 is behind the near plane).
@@ -748,7 +754,13 @@ class Camera:
             wet = {sc.LAYER_ROAD: 0.72, sc.LAYER_SHOULDER: 0.8, sc.LAYER_MARKING: 0.9} if p.wet else {}
             lit = [[tuple(int(v) for v in np.clip(np.rint(np.array(c) * gain * g * wet.get(int(gc.layers[m[0]]), 1.0)), 0, 255))
                     for c, m in gc.batches] for g in st.gains]
-            gc = gc._replace(lit=lit)
+            poly_lit = []
+            for lv in lit:
+                a = np.zeros((len(gc.lens), 3), np.uint8)
+                for (_, members), c in zip(gc.batches, lv):
+                    a[members] = c
+                poly_lit.append(a)
+            gc = gc._replace(lit=lit, order_a=np.array(gc.order, np.int64), poly_lit=poly_lit)
             self._ground[p.name] = gc
             self._clip_index = {}
         return gc
@@ -853,7 +865,7 @@ class Camera:
         draw = (side <= gc.reach).all(axis=1) & ((d * d).sum(axis=1) <= self._max_range2)
         z = pc[:m, 2]
         straddle = draw & (np.minimum.reduceat(z, gc.starts) < NEAR_PLANE)
-        pieces: dict[int, np.ndarray] = {}
+        pieces = None
         if straddle.any():
             key = straddle.tobytes()
             hit = self._clip_index.get(key)
@@ -867,25 +879,16 @@ class Camera:
             # Project the clipped outlines together with every vertex (vertices behind the near
             # plane only belong to polygons that are culled or clipped).
             fixed = self._pixels(np.concatenate((pc[:m], out)))
-            o = m
-            for i, n in zip(sidx_l, counts.tolist()):
-                if n >= 3:
-                    pieces[i] = fixed[o : o + n]
-                o += n
+            pieces = (sidx, counts)
         else:
             fixed = self._pixels(pc[:m])
-        draw_l, strad_l = draw.tolist(), straddle.tolist()
-        s_l, e_l = gc.starts_l, gc.ends_l
-        for (_, members), color in zip(gc.batches, gc.lit[level]):
-            pts = []
-            for i in members:
-                if draw_l[i]:
-                    if not strad_l[i]:
-                        pts.append(fixed[s_l[i] : e_l[i]])
-                    elif i in pieces:
-                        pts.append(pieces[i])
-            if pts:
-                cv2.fillPoly(img, pts, color, cv2.LINE_8, SHIFT)
+        starts, counts = gc.starts, gc.lens
+        if pieces is not None:
+            sidx, out_counts = pieces
+            starts, counts = starts.copy(), counts.copy()
+            starts[sidx] = m + np.cumsum(out_counts) - out_counts
+            counts[sidx] = out_counts  # fewer than 3: nothing in front, not drawn
+        raster.fill(img, fixed, starts, counts, gc.poly_lit[level], gc.order_a[draw[gc.order_a]])
 
     # Boxes, light heads, signs -----------------------------------------------------------------
 
@@ -1049,138 +1052,76 @@ class Camera:
         col = albedo[ki] * (light * (gain * (1.0 - fog))[:, None, None])
         col += (st.fog_rgb * gain) * fog[:, None, None]
         shaded = np.clip(np.rint(col), 0.0, 255.0)
-        fixed = self._pixels(pts_k.reshape(-1, 3)).reshape(len(ki), 9, 2)
-        quads = np.ascontiguousarray(fixed[:, _FACES])  # (K, 6, 4, 2)
-        # Decals: quads on the faces of their rows.
-        dec_items = self._decals(scene, st, gain, dec_l, pts_k, vis_k, at, light, fog, flags)
-        # Painter's order: objects far to near by their first row's distance, rows in order.
+        # Painter's order: objects far to near by their first row's distance, rows in order; within
+        # a row its faces, then its decals, then a light's lamp or a sign's plates, all drawn by
+        # one compiled call (raster.draw_solids).
         first = np.zeros(int(ent.max()) + 1, np.intp)
         first[ent[::-1]] = np.arange(nr)[::-1]
-        order = ki[np.lexsort((ki, -dist2[first[ent[ki]]]))].tolist()
-        all_front = (pts_k[:, :8, 2].min(axis=1) >= NEAR_PLANE).tolist()  # as front_k below
-        # Faces smaller than FACE_LOD_PX2 are left out (slivers of far sides; rows cut by the near
-        # plane keep theirs, their quads are not the drawn ones).
-        d1 = (quads[:, :, 2] - quads[:, :, 0]).astype(np.float64)  # float: int32 products overflow
-        d2 = (quads[:, :, 3] - quads[:, :, 1]).astype(np.float64)
-        area2 = np.abs(d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0])  # twice the area [1/256 px2]
-        front_k = pts_k[:, :8, 2].min(axis=1) >= NEAR_PLANE
-        draw_faces = vis_k & ((area2 >= 2 * FACE_LOD_PX2 * _SCALE * _SCALE) | ~front_k[:, None])
-        vis_l, col_l, at_l = draw_faces.tolist(), shaded.tolist(), at.tolist()
-        lamp_q = fixed[:, 8].tolist()
-        corners = None
-        fill = cv2.fillConvexPoly
-        lamp_rows = None
-        for r in order:
-            k = at_l[r]
-            v, cr = vis_l[k], col_l[k]
-            if all_front[k]:
-                q = quads[k]
-                for f in range(6):
-                    if v[f]:
-                        fill(img, q[f], cr[f], cv2.LINE_8, SHIFT)
-            else:
-                if corners is None:
-                    corners = pts_k[:, :8].tolist()
-                cc = corners[k]
-                for f in range(6):
-                    if v[f]:
-                        clipped = _clip_near_small([cc[k] for k in _FACES_L[f]])
-                        if clipped is not None:
-                            fill(img, self._pixels_small(clipped), cr[f], cv2.LINE_8, SHIFT)
-            if r < n_solid:
-                items = dec_items.get(r)
-                if items:
-                    for q, c, glow in items:
-                        fill(img, q, c, cv2.LINE_8, SHIFT)
-                        if glow is not None:
-                            cv2.circle(img, glow[0], glow[1], glow[2], -1, cv2.LINE_8, SHIFT)
-            elif r < n_solid + nl:
-                lamp = self._lamp(lights[r - n_solid], float(terms[r, 15]), float(pts_c[r, 8, 2]), lamp_q[k], st,
-                                  float(dist[k]))
+        order = at[ki[np.lexsort((ki, -dist2[first[ent[ki]]]))]]
+        dec = self._decal_arrays(dec_l)
+        nk = len(ki)
+        ex_n = np.zeros(nk + 1, np.int64)
+        ex_pts, ex_counts, ex_cols = [], [], []
+        ex_rows = []
+        for j in range(nl):
+            r = n_solid + j
+            k = int(at[r])
+            if k >= 0:
+                z = float(pts_c[r, 8, 2])
+                lamp = self._lamp(lights[j], float(terms[r, 15]), z, st, float(dist[k]))
                 if lamp is not None:
-                    cv2.circle(img, lamp[0], lamp[1], lamp[2], -1, cv2.LINE_8, SHIFT)
-            else:
-                self._draw_sign(img, pose, signs[r - n_solid - nl], st, gain, float(fog[k]))
-
-    def _decals(self, scene, st: _Style, gain: float, dec_l: list, pts_c, vis, at, light, fog, flags) -> dict:
-        """row -> [(fixed-point quad, colour, glow or None)] of the decals to draw on that row.
-        pts_c, vis, light, fog: of the kept rows; at: row -> its place among them (-1: not kept)."""
-        if not dec_l:
-            return {}
-        d_row_all = np.concatenate([d[0] for d in dec_l])
-        if not len(d_row_all):
-            return {}
-        d_face = np.concatenate([d[1] for d in dec_l])
-        kr = at[d_row_all]
-        ok = kr >= 0
-        ok[ok] = vis[kr[ok], d_face[ok]]
-        if not ok.any():
-            return {}
-        idx = np.flatnonzero(ok)
-        d_face = d_face[idx]
-        rows_orig = d_row_all[idx]
-        d_row = kr[idx]
-        uv = np.concatenate([d[2] for d in dec_l])[idx]
-        alb = np.concatenate([d[3] for d in dec_l])[idx]
-        owner = np.concatenate([d[5] for d in dec_l])[idx]
-        c0 = pts_c[d_row, _FACE0[d_face]]
-        e1 = pts_c[d_row, _FACE1[d_face]] - c0
-        e3 = pts_c[d_row, _FACE3[d_face]] - c0
-        u = uv[:, [0, 1, 1, 0]]
-        v = uv[:, [2, 2, 3, 3]]
-        pts = c0[:, None, :] + u[:, :, None] * e1[:, None, :] + v[:, :, None] * e3[:, None, :]  # (D, 4, 3)
-        front = pts[:, :, 2].min(axis=1) >= NEAR_PLANE
-        if not front.any():
-            return {}
-        q = self._pixels(pts.reshape(-1, 3)).reshape(-1, 4, 2)
-        span = (q.max(axis=1) - q.min(axis=1)).max(axis=1)
-        role = np.concatenate([d[4] for d in dec_l])[idx]
-        f = fog[d_row]
-        col = alb * light[d_row, d_face] * (gain * (1.0 - f))[:, None] + (st.fog_rgb * gain) * f[:, None]
-        col = np.clip(np.rint(col), 0, 255)
-        night = st.preset.night
-        blink = (scene.time % _BLINK) < _BLINK / 2
-        flash_a = (scene.time % _FLASH) < _FLASH / 2
-        # Which lamps are lit, all at once: code 0 unlit, else 1 + index in _EMISSIVE_NAMES.
+                    u, v = raster._to_px(*pts_c[r, 8].tolist(), self._cam)
+                    ex_rows.append((k, [(u, v), (lamp[0], 0)], 0, lamp[1]))
+        for j in range(len(signs)):
+            r = n_solid + nl + j
+            k = int(at[r])
+            if k >= 0:
+                for poly, col in self._sign_plates(pose, signs[j], st, gain, float(fog[k])):
+                    ex_rows.append((k, poly, len(poly), col))
+        ex_rows.sort(key=operator.itemgetter(0))  # stable: a row's items keep their order
+        for k, poly, n, col in ex_rows:
+            ex_n[k + 1] += 1
+            ex_pts.extend(poly)
+            ex_counts.append(n)
+            ex_cols.append(col)
+        ex_start = np.cumsum(ex_n)
+        sizes = [2 if n == 0 else n for n in ex_counts]
+        ex_off = np.zeros(nk, np.int64)
+        if ex_rows:
+            kk = np.array([e[0] for e in ex_rows])
+            cum = np.cumsum([0] + sizes)
+            ex_off[kk[::-1]] = cum[:-1][::-1]  # first item of each row
         if flags:
             fl = np.array(flags, dtype=np.int64).reshape(-1, 2)
-            brake = np.append(fl[:, 0] > 0, False)[owner]  # owner -1: the appended "no actor"
-            ind = np.append(fl[:, 1], 0)[owner]
+            brake, ind = fl[:, 0] > 0, fl[:, 1]
         else:
-            brake = np.zeros(len(owner), bool)
-            ind = np.zeros(len(owner), np.int64)
-        code = np.zeros(len(role), np.intp)
-        code[(role == ap.TAIL) & (brake | night)] = 1 + _EM["tail"]
-        code[(role == ap.TAIL) & brake] = 1 + _EM["brake"]
-        if night:
-            code[role == ap.HEAD] = 1 + _EM["head"]
-            code[role == ap.WINDOW_LIT] = 1 + _EM["window"]
-            code[role == ap.LAMP] = 1 + _EM["lamp"]
-        if blink:
-            code[((role == ap.IND_LEFT) & (ind < 0)) | ((role == ap.IND_RIGHT) & (ind > 0))] = 1 + _EM["indicator"]
-        code[role == (ap.BAR_A if flash_a else ap.BAR_B)] = 1 + _EM["bar_a" if flash_a else "bar_b"]
-        lit = code > 0
-        draw = front & (lit | (span >= DECAL_LOD_PX * _SCALE))
-        if not draw.any():
-            return {}
-        sel = np.flatnonzero(draw)
-        col = col[sel]
-        lit_s = lit[sel]
-        if lit_s.any():
-            fe = 0.3 * f[sel][lit_s, None]  # lamps shine through fog
-            col[lit_s] = np.rint(_EM_RGB[code[sel][lit_s] - 1] * (1 - fe) + st.fog_rgb * fe)
-        q_s = q[sel]
-        glow = lit_s & (code[sel] != 1 + _EM["window"])
-        rad = np.maximum(GLOW_MIN_RADIUS_PX * (1.4 if night else 1.0), 0.3 * span[sel] / _SCALE)
-        g = np.concatenate([q_s.sum(axis=1) * 0.25, np.rint(rad * _SCALE)[:, None]], axis=1).astype(np.int64)
-        out: dict = {}
-        for r, qk, ck, gk, gl in zip(rows_orig[sel].tolist(), q_s, col.tolist(), g.tolist(), glow.tolist()):
-            out.setdefault(r, []).append((qk, ck, ((gk[0], gk[1]), gk[2], ck) if gl else None))
+            brake, ind = np.zeros(1, bool), np.zeros(1, np.int64)
+        state = np.array([st.preset.night, (scene.time % _BLINK) < _BLINK / 2, (scene.time % _FLASH) < _FLASH / 2,
+                          gain], float)
+        raster.draw_solids(
+            img, order, np.ascontiguousarray(pts_k), np.ascontiguousarray(vis_k), shaded.astype(np.uint8),
+            at[dec[0]], dec[1], dec[2], dec[3], dec[4], dec[5], light, fog, brake, ind, state, _EM_RGB,
+            np.asarray(st.fog_rgb, float), ex_start, ex_off, np.array(ex_pts, np.float64).reshape(-1, 2),
+            np.array(ex_counts, np.int64), np.array(ex_cols, np.uint8).reshape(-1, 3), self._cam, _LOD)
+
+    def _decal_arrays(self, dec_l: list) -> tuple:
+        """The frame's decals as single arrays (row, face, uv, albedo, role, owner), kept while
+        the parts they come from are the same."""
+        key = tuple(id(a) for d in dec_l for a in d)
+        c = self._dec_cache
+        if c is not None and c[0] == key:
+            return c[2]
+        if dec_l:
+            out = tuple(np.ascontiguousarray(np.concatenate([d[i] for d in dec_l])) for i in range(6))
+        else:
+            out = (np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((0, 4)), np.zeros((0, 3)),
+                   np.zeros(0, np.intp), np.zeros(0, np.intp))
+        self._dec_cache = (key, dec_l, out)
         return out
 
-    def _lamp(self, lh: sc.LightHead, dot: float, z: float, q: list, st: _Style, dist: float) -> tuple | None:
-        """None, or the (centre, radius, colour) in fixed point of a light's lit lamp. dot: light
-        forward . (lamp - eye); z: the lamp's depth; q: its fixed-point pixel."""
+    def _lamp(self, lh: sc.LightHead, dot: float, z: float, st: _Style, dist: float) -> tuple | None:
+        """None, or the (radius in fixed point, colour) of a light's lit lamp. dot: light
+        forward . (lamp - eye); z: the lamp's depth."""
         # Lit lamp only when it faces the camera: dot(light forward, camera -> lamp) < 0.
         if dot >= 0.0 or z < NEAR_PLANE:
             return None
@@ -1188,29 +1129,23 @@ class Camera:
         rgb = np.array(sc.LIGHT_RGB.get(lh.state, (255, 255, 255)), float)
         fk = 0.3 * st.fog_max * (1.0 - math.exp(-dist / st.visibility))
         c = tuple(int(v) for v in np.clip(np.rint(rgb * (1 - fk) + st.fog_rgb * fk), 0, 255))
-        return (q[0], q[1]), round(radius * _SCALE), c
+        return round(radius * _SCALE), c
 
-    def _draw_sign(self, img: np.ndarray, pose: CameraPose, sg: sc.Sign, st: _Style, gain: float, fog: float) -> None:
+    def _sign_plates(self, pose: CameraPose, sg: sc.Sign, st: _Style, gain: float, fog: float) -> list:
+        """[(fixed-point polygon, colour)] of a sign's plates, back to front."""
         fwd = np.array([math.cos(sg.yaw), math.sin(sg.yaw), 0.0])
         centre = np.array([sg.x, sg.y, sg.z]) + fwd * (SIGN_POST_WIDTH / 2 + 0.01)
         facing = float(fwd @ (pose.position - centre)) > 0.0
         lit = self._light(st, np.array(0.0), np.array(0.5))[0] * gain
-
-        def shade(c):
-            v = np.array(c) * lit * (1 - fog) + st.fog_rgb * gain * fog
-            return tuple(int(x) for x in np.clip(np.rint(v), 0, 255))
-
-        if facing:
-            self._fill_3d(img, pose, _octagon(centre, sg.yaw, SIGN_APOTHEM), shade(COLOR_SIGN_RIM))
-            self._fill_3d(img, pose, _octagon(centre, sg.yaw, SIGN_APOTHEM * 0.85), shade(COLOR_SIGN_RED))
-        else:
-            self._fill_3d(img, pose, _octagon(centre, sg.yaw, SIGN_APOTHEM), shade(COLOR_SIGN_BACK))
-
-    def _fill_3d(self, img: np.ndarray, pose: CameraPose, poly_world: np.ndarray, color) -> None:
-        clipped = clip_near(to_camera_frame(pose, poly_world))
-        if clipped is not None:
-            cv2.fillConvexPoly(img, self._pixels(clipped), color, cv2.LINE_8, SHIFT)
-
+        plates = ((SIGN_APOTHEM, COLOR_SIGN_RIM), (SIGN_APOTHEM * 0.85, COLOR_SIGN_RED)) if facing \
+            else ((SIGN_APOTHEM, COLOR_SIGN_BACK),)
+        out = []
+        for apothem, color in plates:
+            clipped = clip_near(to_camera_frame(pose, _octagon(centre, sg.yaw, apothem)))
+            if clipped is not None:
+                v = np.array(color) * lit * (1 - fog) + st.fog_rgb * gain * fog
+                out.append((self._pixels(clipped).tolist(), tuple(int(x) for x in np.clip(np.rint(v), 0, 255))))
+        return out
 
 
 # Benchmark ---------------------------------------------------------------------------------------
