@@ -114,13 +114,14 @@ class BirdsEye:
         reach = math.hypot(cfg.width, cfg.height) * cfg.metres_per_px
         if scene.ground:
             gc = self._ground_cache(scene.ground)
-            ex = np.maximum(np.maximum(gc.bbox[:, 0] - ego_x, ego_x - gc.bbox[:, 2]), 0.0)
-            ey = np.maximum(np.maximum(gc.bbox[:, 1] - ego_y, ego_y - gc.bbox[:, 3]), 0.0)
+            ex = np.maximum(np.maximum(gc.bb_min[:, 0] - ego_x, ego_x - gc.bb_max[:, 0]), 0.0)
+            ey = np.maximum(np.maximum(gc.bb_min[:, 1] - ego_y, ego_y - gc.bb_max[:, 1]), 0.0)
             near = ex * ex + ey * ey <= reach * reach
             q = _fixed(world_to_bev(cfg, pose, gc.verts))
-            for i in gc.order:
-                if near[i] and gc.ends[i] - gc.starts[i] >= 3:
-                    cv2.fillPoly(img, [q[gc.starts[i] : gc.ends[i]]], gc.colors[i], cv2.LINE_8, SHIFT)
+            for i in gc.order.tolist():
+                if near[i]:
+                    s = int(gc.starts[i])
+                    cv2.fillPoly(img, [q[s : s + int(gc.lens[i])]], gc.colors[i].tolist(), cv2.LINE_8, SHIFT)
         if scene.boxes:
             b = _pack_boxes([(o.x, o.y, o.yaw, o.length, o.width, o.height, o.z0, o.color) for o in scene.boxes])
             foot = _box_corners(b)[:, :4, :2]  # (B, 4, 2) footprint

@@ -25,12 +25,14 @@ grass, ground polygons by layer (list order within a layer), distance fog on the
 row, then solids far-to-near by their object's distance: every actor expands into the parts of its
 look (sim.appearance), with decals (windows, wheels, lamps) drawn on the faces they belong to, and
 the scenery's solids (sim.scenery) join them. Last come rain streaks, low-sun glare and sensor
-noise. For speed the static ground is packed once per ground list and preset (all vertices in one
-array, transformed by one product per frame), culled by bounding circles against the view frustum,
-clipped in one vectorised pass where it straddles the near plane, and filled in batches of
-non-overlapping polygons of one colour (one cv2.fillPoly call each) chosen so that the picture
-equals one fill per polygon in order; all solids share one feature matrix and one product, and
-solids or decals smaller than about a pixel are left out. Ground polygons and faces are clipped
+noise. For speed the per-frame work is compiled (sim.raster, Numba): the static ground is packed
+once per ground list and preset and drawn by one call that culls each polygon by its bounding
+circle against the view frustum and by distance, transforms, clips and fills it; all solids (the
+actors' parts, the scenery near the camera, light housings and sign posts) go through one call that
+culls them by range, frustum and size, transforms and shades them and sorts them far to near, and
+one more that fills their faces, decals and lamps in that order. Solids, faces and decals smaller
+than about a pixel are left out. Pixel coverage follows OpenCV's LINE_8 fills (sim.raster).
+Ground polygons and faces are clipped
 against the near plane z_cam = NEAR_PLANE before projection, so geometry passing under or behind
 the camera is drawn correctly. Faces are lit by the preset's ambient light and sun (sim.weather).
 A light head is a dark housing centred on its lamp, with no pole (heads may hang over the lane, and
@@ -73,12 +75,6 @@ COLOR_SIGN_RIM = (240, 240, 240)
 COLOR_SIGN_BACK = (140, 140, 140)
 COLOR_POST = (110, 110, 110)
 
-# Box shading: top faces get full light, sides a factor depending on how they face the sun
-# (a fixed world direction, so the look does not depend on the ego), undersides are dark.
-_SUN_XY = np.array([-0.6, -0.8])  # unit vector in the world x-y plane
-_SIDE_BASE, _SIDE_GAIN, _TOP, _BOTTOM = 0.7, 0.2, 1.0, 0.45
-# (cos yaw, sin yaw) @ _SUN_SIDES = the sun along the front, rear, right, left face normals.
-_SUN_SIDES = np.array([[_SUN_XY[0], -_SUN_XY[0], _SUN_XY[1], -_SUN_XY[1]], [_SUN_XY[1], -_SUN_XY[1], -_SUN_XY[0], _SUN_XY[0]]])
 
 
 @dataclass(frozen=True)
@@ -232,24 +228,6 @@ def points_to_patch_mask(
     return mask
 
 
-def _clip_near_small(pc: list, near: float = NEAR_PLANE) -> np.ndarray | None:
-    """clip_near of a small polygon given as a list of [x, y, z] lists, in plain Python (the
-    same arithmetic, so the same result, without the fixed cost of a dozen array operations);
-    returns a list of vertices or None."""
-    out = []
-    n = len(pc)
-    for i in range(n):
-        p, q = pc[i], pc[i + 1 if i + 1 < n else 0]
-        zi, zn = p[2], q[2]
-        inside = zi >= near
-        if inside:
-            out.append(p)
-        if inside != (zn >= near):
-            t = (near - zi) / (zn - zi)
-            out.append([p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1]), p[2] + t * (q[2] - p[2])])
-    return out if len(out) >= 3 else None
-
-
 def clip_near(pc: np.ndarray, near: float = NEAR_PLANE) -> np.ndarray | None:
     """Clip a polygon (N, 3) in the camera frame to z >= near (Sutherland-Hodgman, one plane).
 
@@ -292,72 +270,6 @@ _CORNER_DY = np.array([0.5, -0.5, -0.5, 0.5] * 2)
 _CORNER_DZ = np.array([0.0] * 4 + [1.0] * 4)
 # Faces as corner quads: front, rear, right, left, top, bottom.
 _FACES = np.array([[0, 1, 5, 4], [2, 3, 7, 6], [3, 0, 4, 7], [1, 2, 6, 5], [4, 5, 6, 7], [0, 3, 2, 1]])
-_FACES_L = _FACES.tolist()
-# Corners as combinations of (bottom centre, length * heading, width * right, height * up).
-_CORNER_COEF = np.stack([np.ones(8), _CORNER_DX, _CORNER_DY, _CORNER_DZ], axis=1)
-# (rx c, rx s, ry c, ry s) @ _EYE_LOCAL = the eye in a box frame (along, right) for a box at
-# r = (rx, ry) from the eye with heading (c, s).
-_EYE_LOCAL = np.array([[-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [-1.0, 0.0]])
-# Face f looks at the eye when _VIS_SIGN[f] * eye[_VIS_AXIS[f]] > extent[_VIS_AXIS[f]] * _VIS_EXT[f],
-# with the eye in the box frame (along, right, above the bottom) and extent (L/2, W/2, H).
-_VIS_AXIS = np.array([0, 0, 1, 1, 2, 2])
-_VIS_SIGN = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
-_VIS_EXT = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 0.0])
-
-
-def _object_tables() -> tuple:
-    """Linear maps from the per-row features of Camera._draw_objects,
-        0 1  2  3   4  5  6  7    8  9    10  11  12  13   14  15  16  17
-        1 x  y  z0  L  W  H  yaw  c  s    xc  xs  yc  ys   Lc  Ls  Wc  Ws
-    (c, s = cos, sin yaw), to the world corners plus the lamp point (18, 9, 3), and to per-row
-    terms (16): 6 face-visibility margins (> 0: the face looks at the eye), the centre from the eye
-    (3), 6 face shading factors, and light forward . (lamp - eye), split into a constant part
-    (18, 16) and the parts times the eye's x, y, z (3, 18, 16)."""
-    w = np.zeros((18, 9, 3))
-    for k in range(8):
-        dx, dy, dz = _CORNER_DX[k], _CORNER_DY[k], _CORNER_DZ[k]
-        w[1, k, 0] = w[2, k, 1] = w[3, k, 2] = 1.0
-        w[14, k, 0], w[17, k, 0] = dx, -dy  # x + dx L c - dy W s
-        w[15, k, 1], w[16, k, 1] = dx, dy  # y + dx L s + dy W c
-        w[6, k, 2] = dz  # z0 + dz H
-    off = HOUSING_DEPTH / 2 + 0.01  # lamp: in front of the housing centre
-    w[1, 8, 0] = w[2, 8, 1] = w[3, 8, 2] = 1.0
-    w[8, 8, 0] = w[9, 8, 1] = off
-    w[6, 8, 2] = 0.5
-    t0, te = np.zeros((18, 16)), np.zeros((3, 18, 16))
-    # Eye in the box frame: along lx = ex c + ey s - (xc + ys), right ly = -ex s + ey c + (xs - yc),
-    # up hz = ez - z0. Margins: lx - L/2, -lx - L/2, ly - W/2, -ly - W/2, hz - H, -hz.
-    for col, sign in ((0, 1.0), (1, -1.0)):
-        te[0, 8, col], te[1, 9, col] = sign, sign
-        t0[10, col] = t0[13, col] = -sign
-        t0[4, col] = -0.5
-    for col, sign in ((2, 1.0), (3, -1.0)):
-        te[0, 9, col], te[1, 8, col] = -sign, sign
-        t0[11, col], t0[12, col] = sign, -sign
-        t0[5, col] = -0.5
-    te[2, 0, 4], t0[3, 4], t0[6, 4] = 1.0, -1.0, -1.0
-    te[2, 0, 5], t0[3, 5] = -1.0, 1.0
-    # Centre from the eye: (x - ex, y - ey, z0 + H/2 - ez).
-    for i in range(3):
-        t0[1 + i, 6 + i] = 1.0
-        te[i, 0, 6 + i] = -1.0
-    t0[6, 8] = 0.5
-    # Shading: sides 0.7 + 0.2 (normal . sun) for front (c, s), rear, right (-s, c), left; top, bottom.
-    sx, sy = _SUN_XY
-    for col, (ac, as_) in enumerate(((sx, sy), (-sx, -sy), (sy, -sx), (-sy, sx))):
-        t0[0, 9 + col] = _SIDE_BASE
-        t0[8, 9 + col], t0[9, 9 + col] = _SIDE_GAIN * ac, _SIDE_GAIN * as_
-    t0[0, 13], t0[0, 14] = _TOP, _BOTTOM
-    # Light forward . (lamp - eye) = xc + ys - ex c - ey s + off.
-    t0[10, 15] = t0[13, 15] = 1.0
-    t0[0, 15] = off
-    te[0, 8, 15] = te[1, 9, 15] = -1.0
-    return w.reshape(18 * 9, 3), t0, te.reshape(3, 18 * 16)
-
-
-_OBJ_WORLD, _OBJ_TERMS0, _OBJ_TERMS_EYE = _object_tables()
-_PHASE = np.array([0.0, math.pi / 2])  # cos(yaw - _PHASE) = (cos yaw, sin yaw)
-_PROD_COLS = np.array([1, 2, 4, 5])  # x, y, L, W: the features multiplied by cos and sin yaw
 
 
 class _Boxes(NamedTuple):
@@ -400,107 +312,22 @@ def _octagon(center: np.ndarray, yaw: float, apothem: float) -> np.ndarray:
     return center + r * (np.cos(ang)[:, None] * right + np.sin(ang)[:, None] * up)
 
 
-def _packed_index(starts: np.ndarray, lens: np.ndarray) -> tuple:
-    """Gather indices for clip_near_packed: (src, nxt, offs), where src[j] is the j-th vertex in
-    the packed polygons, nxt[j] the position of its successor in that gathered order, offs[k]
-    the position of polygon k's first vertex."""
-    offs = np.cumsum(lens) - lens
-    n = int(offs[-1] + lens[-1])
-    idx = np.arange(n)
-    src = idx + np.repeat(starts - offs, lens)
-    nxt = idx + 1
-    nxt[offs + lens - 1] = offs  # the last vertex's successor is the first
-    return src, nxt, offs
-
-
-def clip_near_packed(
-    pc: np.ndarray, starts: np.ndarray, lens: np.ndarray, near: float = NEAR_PLANE, index: tuple | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """`clip_near` of many polygons at once: polygon k is pc[starts[k] : starts[k] + lens[k]]
-    (each with >= 1 vertex). Returns (out, counts): the clipped polygons packed in the same order,
-    polygon k having counts[k] vertices (0 when nothing is in front, otherwise the very vertices
-    that clip_near returns; counts of 1 or 2 mean clip_near's None). `index` may pass a cached
-    _packed_index(starts, lens)."""
-    src, nidx, offs = index if index is not None else _packed_index(starts, lens)
-    p = pc[src]
-    nxt = p[nidx]
-    z, zn = p[:, 2], nxt[:, 2]
-    inside = z >= near
-    cross = inside != (zn >= near)
-    t = (near - z) / np.where(cross, zn - z, 1.0)
-    n = len(p)
-    cand = np.empty((n, 2, 3))
-    cand[:, 0] = p
-    cand[:, 1] = p + t[:, None] * (nxt - p)
-    keep = np.empty((n, 2), dtype=bool)
-    keep[:, 0] = inside
-    keep[:, 1] = cross
-    counts = np.add.reduceat(keep.sum(axis=1), offs)
-    return cand.reshape(-1, 3)[keep.reshape(-1)], counts
-
-
 class _GroundCache(NamedTuple):
-    """Static ground packed once per ground list. Only polygons with >= 3 vertices are kept;
-    all per-polygon arrays are indexed by their position among those."""
+    """Static ground packed once per ground list and preset. Only polygons with >= 3 vertices are
+    kept; all per-polygon arrays are indexed by their position among those."""
 
     polys: tuple  # the GroundPolygon objects, in the order given (identity is the cache key)
-    order: list  # polygon indices in draw order (stable sort by layer)
-    verts: np.ndarray  # (M, 2) all vertices
+    verts: np.ndarray  # (M, 2) all vertices [m]
     starts: np.ndarray  # (P,) first vertex of each polygon
-    ends: np.ndarray  # (P,)
-    bbox: np.ndarray  # (P, 4) xmin, ymin, xmax, ymax [m]
-    colors: list  # per polygon colour tuples
-    layers: np.ndarray  # (P,) layer of each polygon
-    centre: np.ndarray  # (P, 2) centre of a bounding circle (the bbox centre) [m]
-    radius: np.ndarray  # (P,) radius of that circle [m]
-    batches: list  # [(colour, [polygon indices])] in draw order; see _draw_batches
-    starts_l: list  # starts and ends as Python ints (fast slicing)
-    ends_l: list
     lens: np.ndarray  # (P,) vertex counts
-    points: np.ndarray  # (M + P, 2) the vertices, then the circle centres: one transform per frame
-    bb_min: np.ndarray  # (P, 2) bbox corners
+    order: np.ndarray  # (P,) polygon indices in draw order (stable sort by layer)
+    layers: np.ndarray  # (P,) layer of each polygon
+    colors: np.ndarray  # (P, 3) albedo
+    centre: np.ndarray  # (P, 2) centre of a bounding circle (the bbox centre) [m]
+    bb_min: np.ndarray  # (P, 2) bbox corners [m]
     bb_max: np.ndarray
     reach: np.ndarray  # (P, 5) culling thresholds against Camera._planes: radius, minus the near plane
-    lit: list | None = None  # per exposure level, the lit colour of each batch
-    order_a: np.ndarray | None = None  # order as an array
-    poly_lit: list | None = None  # per exposure level, (P, 3) uint8 the lit colour of each polygon
-
-
-def _draw_batches(order: list, bbox: np.ndarray, colors: list, layers: np.ndarray) -> list:
-    """Group polygons for batched filling, giving the same picture as one fill per polygon in
-    `order`. cv2.fillPoly fills a list of polygons by the even-odd rule, so a batch holds polygons
-    of one colour and one layer whose bounding boxes are pairwise disjoint. A polygon joins the
-    earliest batch of its colour that comes after every batch holding an earlier polygon whose
-    box touches its own, and after every batch of another colour (polygons apart on the ground
-    may still share pixels near the horizon, so colours are never reordered)."""
-    eps = 1e-6
-    b = bbox
-    touch = (
-        (b[:, None, 0] <= b[None, :, 2] + eps)
-        & (b[None, :, 0] <= b[:, None, 2] + eps)
-        & (b[:, None, 1] <= b[None, :, 3] + eps)
-        & (b[None, :, 1] <= b[:, None, 3] + eps)
-    )
-    batch_of = np.full(len(b), -1)
-    batches: list[tuple] = []
-    layer, first = None, 0
-    for i in order:
-        if layers[i] != layer:
-            layer, first = layers[i], len(batches)
-        lo = max(first - 1, int(batch_of[touch[i]].max(initial=-1)))
-        for k in range(len(batches) - 1, lo, -1):
-            if batches[k][0] != colors[i]:
-                lo = k
-                break
-        for k in range(lo + 1, len(batches)):
-            if not (touch[i, batches[k][1]]).any():
-                batches[k][1].append(i)
-                batch_of[i] = k
-                break
-        else:
-            batch_of[i] = len(batches)
-            batches.append((colors[i], [i]))
-    return batches
+    lit: list | None = None  # per exposure level, (P, 3) uint8 the lit colour of each polygon
 
 
 def _build_ground_cache(ground: list[sc.GroundPolygon]) -> _GroundCache:
@@ -510,24 +337,19 @@ def _build_ground_cache(ground: list[sc.GroundPolygon]) -> _GroundCache:
         if len(a) >= 3:
             arrays.append(a)
             keep.append(g)
-    lens = np.array([len(a) for a in arrays], dtype=np.intp)
-    ends = np.cumsum(lens)
-    starts = ends - lens
-    verts = np.concatenate(arrays) if arrays else np.zeros((0, 2))
+    lens = np.array([len(a) for a in arrays], dtype=np.int64)
+    starts = np.cumsum(lens) - lens
+    verts = np.ascontiguousarray(np.concatenate(arrays)) if arrays else np.zeros((0, 2))
     bbox = np.array([[a[:, 0].min(), a[:, 1].min(), a[:, 0].max(), a[:, 1].max()] for a in arrays]).reshape(-1, 4)
-    centre = (bbox[:, :2] + bbox[:, 2:]) / 2.0
+    centre = np.ascontiguousarray((bbox[:, :2] + bbox[:, 2:]) / 2.0)
     radius = np.array([np.sqrt(((a - c) ** 2).sum(axis=1).max()) for a, c in zip(arrays, centre)]).reshape(-1)
     layers = np.array([g.layer for g in keep], dtype=np.int64)
-    order = np.argsort(layers, kind="stable").tolist()
-    colors = [tuple(int(v) for v in g.color) for g in keep]
-    batches = _draw_batches(order, bbox, colors, layers)
+    order = np.argsort(layers, kind="stable").astype(np.int64)
+    colors = np.array([tuple(int(v) for v in g.color) for g in keep], float).reshape(-1, 3)
     reach = np.repeat(radius[:, None], 5, axis=1)
     reach[:, 4] -= NEAR_PLANE  # near plane: -z <= radius - NEAR_PLANE
-    return _GroundCache(
-        tuple(ground), order, verts, starts, ends, bbox, colors, layers, centre, radius, batches,
-        starts.tolist(), ends.tolist(), lens, np.concatenate((verts, centre)), bbox[:, :2].copy(),
-        bbox[:, 2:].copy(), reach,
-    )
+    return _GroundCache(tuple(ground), verts, starts, lens, order, layers, colors, centre, np.ascontiguousarray(bbox[:, :2]),
+                        np.ascontiguousarray(bbox[:, 2:]), reach)
 
 
 _EXPOSURE_STEPS = (-1.0, -0.5, 0.0, 0.5, 1.0)  # frame exposure levels, in units of exposure_jitter
@@ -539,15 +361,8 @@ LOD_PX = 0.8  # [px] solids whose diagonal projects smaller than this are not dr
 FACE_LOD_PX2 = 0.5  # [px2] faces smaller than this are not drawn
 DECAL_LOD_PX = 1.5  # [px] plain decals spanning less than this are not drawn (lamps always are)
 _LOD = np.array([FACE_LOD_PX2, DECAL_LOD_PX, GLOW_MIN_RADIUS_PX])
-_FACE_NZ = np.array([0.0, 0.0, 0.0, 0.0, 1.0, -1.0])  # vertical component of each face's normal
-_EMISSIVE_NAMES = tuple(ap.EMISSIVE_RGB)
-_EM = {n: i for i, n in enumerate(_EMISSIVE_NAMES)}
-_EM_RGB = np.array([ap.EMISSIVE_RGB[n] for n in _EMISSIVE_NAMES], float)
-_ROLE_EMISSIVE = {ap.TAIL: "brake", ap.HEAD: "head", ap.IND_LEFT: "indicator", ap.IND_RIGHT: "indicator",
-                  ap.BAR_A: "bar_a", ap.BAR_B: "bar_b", ap.WINDOW_LIT: "window", ap.LAMP: "lamp"}
-_FACE0 = _FACES[:, 0]
-_FACE1 = _FACES[:, 1]
-_FACE3 = _FACES[:, 3]
+# The emissive colours in the order raster.draw_solids indexes them.
+_EM_RGB = np.array([ap.EMISSIVE_RGB[n] for n in ("brake", "tail", "head", "indicator", "bar_a", "bar_b", "window", "lamp")], float)
 
 
 def _mix32(*vals: int) -> int:
@@ -591,7 +406,6 @@ class Camera:
         self.cfg = cfg = cfg or CameraConfig()
         self._ground_src: tuple | None = None
         self._ground: dict = {}  # preset name -> _GroundCache of the current ground
-        self._clip_index: dict = {}  # straddling-polygon mask -> gather indices (per ground cache)
         self._styles: dict = {}
         self._looks: dict = {}  # tuple of looks -> packed parts and decals
         self._ground_list: tuple | None = None
@@ -743,7 +557,6 @@ class Camera:
         if src is None or len(src) != len(ground) or not all(map(operator.is_, src, ground)):
             self._ground_src = tuple(ground)
             self._ground = {}
-            self._clip_index = {}
         gc = self._ground.get(st.preset.name)
         if gc is None:
             p = st.preset
@@ -752,17 +565,10 @@ class Camera:
             gain = self._light(st, np.array(1.0), np.array(0.0))
             # A wet road is darker, its lines a little less bright.
             wet = {sc.LAYER_ROAD: 0.72, sc.LAYER_SHOULDER: 0.8, sc.LAYER_MARKING: 0.9} if p.wet else {}
-            lit = [[tuple(int(v) for v in np.clip(np.rint(np.array(c) * gain * g * wet.get(int(gc.layers[m[0]]), 1.0)), 0, 255))
-                    for c, m in gc.batches] for g in st.gains]
-            poly_lit = []
-            for lv in lit:
-                a = np.zeros((len(gc.lens), 3), np.uint8)
-                for (_, members), c in zip(gc.batches, lv):
-                    a[members] = c
-                poly_lit.append(a)
-            gc = gc._replace(lit=lit, order_a=np.array(gc.order, np.int64), poly_lit=poly_lit)
+            k = np.array([wet.get(int(v), 1.0) for v in gc.layers]).reshape(-1, 1)
+            lit = [np.clip(np.rint(gc.colors * gain * g * k), 0, 255).astype(np.uint8) for g in st.gains]
+            gc = gc._replace(lit=lit)
             self._ground[p.name] = gc
-            self._clip_index = {}
         return gc
 
     def _combined_ground(self, scene: sc.Scene) -> list:
@@ -837,58 +643,15 @@ class Camera:
         np.rint(q, out=q)
         return q.astype(np.int32)
 
-    def _pixels_small(self, pts: list) -> np.ndarray:
-        """_pixels of a few points given as [x, y, z] lists, in plain Python (Python's round,
-        like np.rint, rounds halves to even)."""
-        f16, (cu, cv), lim = self._f16, self._c16.tolist(), _COORD_LIMIT * _SCALE
-        out = []
-        for x, y, z in pts:
-            k = f16 / (z if z > NEAR_PLANE else NEAR_PLANE)
-            out.append((round(min(max(x * k + cu, -lim), lim)), round(min(max(y * k + cv, -lim), lim))))
-        return np.array(out, dtype=np.int32)
-
     # Ground ------------------------------------------------------------------------------------
 
     def _draw_ground(self, img: np.ndarray, pose: CameraPose, gc: _GroundCache, level: int) -> None:
-        if not gc.order:
-            return
-        pos, rot = pose
-        m = len(gc.verts)
-        # One transform for all vertices and the bounding-circle centres behind them.
-        pc = (gc.points - pos[:2]) @ rot[:, :2].T
-        pc -= pos[2] * rot[:, 2]  # = to_camera_frame(pose, points)
-        # Cull by bounding circle (a sphere in the camera frame): wholly behind the near plane or
-        # outside a side of the frustum; and, as a range cull, by distance to the bounding box.
-        side = pc[m:] @ self._planes.T  # (P, 5) signed distances to the side planes and z = 0
-        d = np.maximum(gc.bb_min - pos[:2], pos[:2] - gc.bb_max)
-        np.maximum(d, 0.0, out=d)
-        draw = (side <= gc.reach).all(axis=1) & ((d * d).sum(axis=1) <= self._max_range2)
-        z = pc[:m, 2]
-        straddle = draw & (np.minimum.reduceat(z, gc.starts) < NEAR_PLANE)
-        pieces = None
-        if straddle.any():
-            key = straddle.tobytes()
-            hit = self._clip_index.get(key)
-            if hit is None:
-                if len(self._clip_index) >= 64:
-                    self._clip_index.clear()
-                sidx = np.flatnonzero(straddle)
-                hit = self._clip_index[key] = (sidx, sidx.tolist(), _packed_index(gc.starts[sidx], gc.lens[sidx]))
-            sidx, sidx_l, index = hit
-            out, counts = clip_near_packed(pc, None, None, index=index)
-            # Project the clipped outlines together with every vertex (vertices behind the near
-            # plane only belong to polygons that are culled or clipped).
-            fixed = self._pixels(np.concatenate((pc[:m], out)))
-            pieces = (sidx, counts)
-        else:
-            fixed = self._pixels(pc[:m])
-        starts, counts = gc.starts, gc.lens
-        if pieces is not None:
-            sidx, out_counts = pieces
-            starts, counts = starts.copy(), counts.copy()
-            starts[sidx] = m + np.cumsum(out_counts) - out_counts
-            counts[sidx] = out_counts  # fewer than 3: nothing in front, not drawn
-        raster.fill(img, fixed, starts, counts, gc.poly_lit[level], gc.order_a[draw[gc.order_a]])
+        # Culling by bounding circle against the view frustum and by box distance against the
+        # range, the transform, the near-plane clip, the projection and the fill: one compiled call.
+        if len(gc.order):
+            raster.draw_ground(img, gc.verts, gc.starts, gc.lens, gc.centre, gc.bb_min, gc.bb_max, gc.reach,
+                               gc.lit[level], gc.order, pose.position, pose.rotation, self._planes,
+                               self._max_range2, self._cam)
 
     # Boxes, light heads, signs -----------------------------------------------------------------
 
@@ -979,7 +742,7 @@ class Camera:
             rows_l.append(rows)
             alb_l.append(albedo)
             ent_l.append(owner)
-            dec_l.append((dec[0], dec[1], dec[2], dec[3], dec[4], dec[5]))
+            dec_l.append((0, dec[0], dec[1], dec[2], dec[3], dec[4], dec[5]))
             n_ent = len(flags)
         n_act_rows = sum(len(r) for r in rows_l)
         sn = scene.scenery
@@ -991,7 +754,7 @@ class Camera:
                 alb_l.append(alb)
                 ent_l.append(ent_s + n_ent)
                 n_ent += n_ent_s
-                dec_l.append((d_row + n_act_rows, d_face, d_uv, d_alb, d_role, np.full(len(d_row), -1)))
+                dec_l.append((n_act_rows, d_row, d_face, d_uv, d_alb, d_role, None))
         n_solid = sum(len(r) for r in rows_l)
         lights, signs = scene.lights, scene.signs
         extra = []
@@ -1011,55 +774,19 @@ class Camera:
         a = np.concatenate(rows_l) if len(rows_l) > 1 else rows_l[0]
         albedo = np.concatenate(alb_l) if len(alb_l) > 1 else alb_l[0]
         ent = np.concatenate(ent_l) if len(ent_l) > 1 else ent_l[0]
-        nr = len(a)
         nl = len(lights)
-        # Features of each row (see _OBJ_FEATURES): everything below is linear in them.
-        cs = np.cos(a[:, 7:8] - _PHASE)  # cos yaw, sin yaw
-        phi = np.concatenate((a, cs, (a[:, _PROD_COLS, None] * cs[:, None, :]).reshape(nr, 8)), axis=1)
-        m = np.empty((18, 43))
-        m[:, :27] = (_OBJ_WORLD @ rot.T).reshape(18, 27)
-        m0 = m[0, :27].reshape(9, 3)  # a view: the constant feature's row
-        m0 -= rot @ eye
-        m[:, 27:] = (eye @ _OBJ_TERMS_EYE).reshape(18, 16)
-        m[:, 27:] += _OBJ_TERMS0
-        out = phi @ m
-        pts_c = out[:, :27].reshape(nr, 9, 3)
-        terms = out[:, 27:]
-        vis = terms[:, :6] > 0.0  # faces towards the eye: front, rear, right, left, top, bottom
-        rel = terms[:, 6:9]  # row centre from the eye
-        dist2 = (rel * rel).sum(axis=1)
-        cz = pts_c[:, :8, 2]
-        keep = (dist2 <= (self.cfg.max_range + 15.0) ** 2) & (cz.max(axis=1) >= NEAR_PLANE) & vis.any(axis=1)
-        keep &= (pts_c[:, :8] @ self._planes[:4].T).min(axis=1).max(axis=1) <= 0.0
-        # Level of detail: rows smaller than about a pixel are left out.
-        size = np.sqrt(a[:, 4] ** 2 + a[:, 5] ** 2 + a[:, 6] ** 2)
-        keep &= self._f * size >= LOD_PX * np.maximum(cz.sum(axis=1) * 0.125, NEAR_PLANE)
-        if not keep.any():
+        # Culling (range, behind, frustum, size), corners in the camera frame, faces towards the
+        # eye, shading and fog, and the painter's order (objects far to near by their first row's
+        # distance, rows in order): one compiled pass over all rows.
+        prm = np.array([self.cfg.max_range + 15.0, self._f, LOD_PX, st.ambient, st.sun, st.fog_max, st.visibility,
+                        gain, HOUSING_DEPTH / 2 + 0.01])
+        at, pts_k, vis_k, shaded, light, fog, dist, dot, order = raster.prepare_solids(
+            np.ascontiguousarray(a), np.ascontiguousarray(albedo), ent.astype(np.int64), eye, rot, self._planes, prm,
+            st.sun_dir, st.tint, np.asarray(st.fog_rgb, float))
+        if not len(order):
             return
-        ki = np.flatnonzero(keep)
-        at = np.full(nr, -1, np.intp)
-        at[ki] = np.arange(len(ki))
-        cs_k, pts_k, vis_k, dist2_k = cs[ki], pts_c[ki], vis[ki], dist2[ki]
-        # Light on each face: ambient plus sun by the face's normal, in the preset's tint.
-        sx, sy = st.sun_dir[0], st.sun_dir[1]
-        face_sun = np.array([[sx, -sx, sy, -sy, 0.0, 0.0], [sy, -sy, -sx, sx, 0.0, 0.0]])
-        lam = cs_k @ face_sun
-        lam += _FACE_NZ * st.sun_dir[2]
-        np.maximum(lam, 0.0, out=lam)
-        light = (st.ambient + st.sun * lam)[..., None] * st.tint  # (K, 6, 3)
-        dist = np.sqrt(dist2_k)
-        fog = st.fog_max * (1.0 - np.exp(-dist / st.visibility))  # (K,)
-        col = albedo[ki] * (light * (gain * (1.0 - fog))[:, None, None])
-        col += (st.fog_rgb * gain) * fog[:, None, None]
-        shaded = np.clip(np.rint(col), 0.0, 255.0)
-        # Painter's order: objects far to near by their first row's distance, rows in order; within
-        # a row its faces, then its decals, then a light's lamp or a sign's plates, all drawn by
-        # one compiled call (raster.draw_solids).
-        first = np.zeros(int(ent.max()) + 1, np.intp)
-        first[ent[::-1]] = np.arange(nr)[::-1]
-        order = at[ki[np.lexsort((ki, -dist2[first[ent[ki]]]))]]
         dec = self._decal_arrays(dec_l)
-        nk = len(ki)
+        nk = len(order)
         ex_n = np.zeros(nk + 1, np.int64)
         ex_pts, ex_counts, ex_cols = [], [], []
         ex_rows = []
@@ -1067,10 +794,10 @@ class Camera:
             r = n_solid + j
             k = int(at[r])
             if k >= 0:
-                z = float(pts_c[r, 8, 2])
-                lamp = self._lamp(lights[j], float(terms[r, 15]), z, st, float(dist[k]))
+                z = float(pts_k[k, 8, 2])
+                lamp = self._lamp(lights[j], float(dot[k]), z, st, float(dist[k]))
                 if lamp is not None:
-                    u, v = raster._to_px(*pts_c[r, 8].tolist(), self._cam)
+                    u, v = raster._to_px(*pts_k[k, 8].tolist(), self._cam)
                     ex_rows.append((k, [(u, v), (lamp[0], 0)], 0, lamp[1]))
         for j in range(len(signs)):
             r = n_solid + nl + j
@@ -1099,24 +826,27 @@ class Camera:
         state = np.array([st.preset.night, (scene.time % _BLINK) < _BLINK / 2, (scene.time % _FLASH) < _FLASH / 2,
                           gain], float)
         raster.draw_solids(
-            img, order, np.ascontiguousarray(pts_k), np.ascontiguousarray(vis_k), shaded.astype(np.uint8),
+            img, order, pts_k, vis_k, shaded,
             at[dec[0]], dec[1], dec[2], dec[3], dec[4], dec[5], light, fog, brake, ind, state, _EM_RGB,
             np.asarray(st.fog_rgb, float), ex_start, ex_off, np.array(ex_pts, np.float64).reshape(-1, 2),
             np.array(ex_counts, np.int64), np.array(ex_cols, np.uint8).reshape(-1, 3), self._cam, _LOD)
 
     def _decal_arrays(self, dec_l: list) -> tuple:
-        """The frame's decals as single arrays (row, face, uv, albedo, role, owner), kept while
-        the parts they come from are the same."""
-        key = tuple(id(a) for d in dec_l for a in d)
+        """The frame's decals as single arrays (row, face, uv, albedo, role, owner actor or -1),
+        from [(row offset, row, face, uv, albedo, role, owner or None)], kept while the arrays
+        they come from are the same (the actors' looks, the scenery's selection)."""
+        key = tuple(id(x) if isinstance(x, np.ndarray) else x for d in dec_l for x in d)
         c = self._dec_cache
         if c is not None and c[0] == key:
             return c[2]
-        if dec_l:
-            out = tuple(np.ascontiguousarray(np.concatenate([d[i] for d in dec_l])) for i in range(6))
+        parts = [(d[1] + d[0], d[2], d[3], d[4], d[5], d[6] if d[6] is not None else np.full(len(d[1]), -1))
+                 for d in dec_l]
+        if parts:
+            out = tuple(np.ascontiguousarray(np.concatenate([d[i] for d in parts])) for i in range(6))
         else:
             out = (np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((0, 4)), np.zeros((0, 3)),
                    np.zeros(0, np.intp), np.zeros(0, np.intp))
-        self._dec_cache = (key, dec_l, out)
+        self._dec_cache = (key, dec_l, out)  # dec_l holds the arrays, so their ids stay unique
         return out
 
     def _lamp(self, lh: sc.LightHead, dot: float, z: float, st: _Style, dist: float) -> tuple | None:

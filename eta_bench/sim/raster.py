@@ -161,9 +161,6 @@ def draw_solids(img, order, pts, vis, shaded, dec_k, dec_face, dec_uv, dec_alb, 
     px = np.empty(16, np.float64)
     py = np.empty(16, np.float64)
     xs = np.empty(16, np.float64)
-    cx = np.empty(5, np.float64)
-    cy = np.empty(5, np.float64)
-    cz = np.empty(5, np.float64)
     qx = np.empty(8, np.float64)
     qy = np.empty(8, np.float64)
     face_lod = 2.0 * lod[0] * ONE * ONE
@@ -278,3 +275,172 @@ def draw_solids(img, order, pts, vis, shaded, dec_k, dec_face, dec_uv, dec_alb, 
                     px[j] = ex_pts[s + j, 0]
                     py[j] = ex_pts[s + j, 1]
                 _poly(img, px, py, n, col[0], col[1], col[2], xs)
+
+
+@njit(cache=True, nogil=True)
+def draw_ground(img, verts, starts, lens, centre, bb_min, bb_max, reach, colors, order, pos, rot, planes,
+                max_range2, cam):
+    """Fill ground polygons (z = 0, world x-y vertices packed in verts) in `order`, each culled by
+    its bounding circle (centre, reach as in camera._GroundCache) against the view frustum and by
+    its bounding box's distance against max_range2, clipped to z_cam >= NEAR, then projected."""
+    most = 3
+    for q in range(order.shape[0]):
+        most = max(most, lens[order[q]])
+    cx = np.empty(most, np.float64)
+    cy = np.empty(most, np.float64)
+    cz = np.empty(most, np.float64)
+    px = np.empty(2 * most + 2, np.float64)
+    py = np.empty(2 * most + 2, np.float64)
+    xs = np.empty(2 * most + 2, np.float64)
+    ox = -(rot[0, 0] * pos[0] + rot[0, 1] * pos[1]) - pos[2] * rot[0, 2]
+    oy = -(rot[1, 0] * pos[0] + rot[1, 1] * pos[1]) - pos[2] * rot[1, 2]
+    oz = -(rot[2, 0] * pos[0] + rot[2, 1] * pos[1]) - pos[2] * rot[2, 2]
+    for q in range(order.shape[0]):
+        i = order[q]
+        x, y = centre[i, 0], centre[i, 1]
+        a = rot[0, 0] * x + rot[0, 1] * y + ox
+        b = rot[1, 0] * x + rot[1, 1] * y + oy
+        c = rot[2, 0] * x + rot[2, 1] * y + oz
+        out = False
+        for p in range(5):
+            if planes[p, 0] * a + planes[p, 1] * b + planes[p, 2] * c > reach[i, p]:
+                out = True
+        dx = max(bb_min[i, 0] - pos[0], pos[0] - bb_max[i, 0], 0.0)
+        dy = max(bb_min[i, 1] - pos[1], pos[1] - bb_max[i, 1], 0.0)
+        if out or dx * dx + dy * dy > max_range2:
+            continue
+        s, n = starts[i], lens[i]
+        behind = False
+        for k in range(n):
+            x, y = verts[s + k, 0], verts[s + k, 1]
+            cx[k] = rot[0, 0] * x + rot[0, 1] * y + ox
+            cy[k] = rot[1, 0] * x + rot[1, 1] * y + oy
+            cz[k] = rot[2, 0] * x + rot[2, 1] * y + oz
+            if cz[k] < NEAR:
+                behind = True
+        m = 0
+        for k in range(n):
+            if not behind:
+                px[m], py[m] = _to_px(cx[k], cy[k], cz[k], cam)
+                m += 1
+                continue
+            j = k + 1 if k + 1 < n else 0
+            za, zb = cz[k], cz[j]
+            if za >= NEAR:
+                px[m], py[m] = _to_px(cx[k], cy[k], za, cam)
+                m += 1
+            if (za >= NEAR) != (zb >= NEAR):
+                t = (NEAR - za) / (zb - za)
+                px[m], py[m] = _to_px(cx[k] + t * (cx[j] - cx[k]), cy[k] + t * (cy[j] - cy[k]), za + t * (zb - za), cam)
+                m += 1
+        if m >= 3:
+            _poly(img, px, py, m, colors[i, 0], colors[i, 1], colors[i, 2], xs)
+
+
+@njit(cache=True, nogil=True)
+def prepare_solids(rows, albedo, ent, eye, rot, planes, prm, sun_dir, tint, fog_rgb):
+    """Upright boxes (rows: 1, x, y, z0, L, W, H, yaw; albedo (N, 6, 3); ent: object of each row)
+    seen from the eye: which are drawn, their corners and lamp point in the camera frame, faces
+    towards the eye, shading and fog, and the painter's order.
+
+    prm: max range + slack [m], focal length [px], LOD [px], ambient, sun, fog_max, visibility
+    [m], gain, lamp offset [m]. Returns (at, pts (K, 9, 3), vis (K, 6), shaded (K, 6, 3) uint8,
+    light (K, 6, 3), fog (K,), dist (K,), dot (K,): light forward . (lamp - eye), order (K,)):
+    at[r] is row r's place among the K kept rows (-1: not drawn); order lists them far to near by
+    their object's first row's distance, rows of an object in order."""
+    nr = rows.shape[0]
+    at = np.full(nr, -1, np.int64)
+    ex, ey, ez = eye[0], eye[1], eye[2]
+    lim2 = prm[0] * prm[0]
+    f, lod_px = prm[1], prm[2]
+    ambient, sun, fog_max, visib, gain, off = prm[3], prm[4], prm[5], prm[6], prm[7], prm[8]
+    cam = np.empty((nr, 9, 3))
+    vis_all = np.zeros((nr, 6), np.bool_)
+    d2_all = np.empty(nr)
+    dot_all = np.empty(nr)
+    dx8 = (0.5, 0.5, -0.5, -0.5, 0.5, 0.5, -0.5, -0.5)
+    dy8 = (0.5, -0.5, -0.5, 0.5, 0.5, -0.5, -0.5, 0.5)
+    k = 0
+    for r in range(nr):
+        x, y, z0, L, W, H, yaw = rows[r, 1], rows[r, 2], rows[r, 3], rows[r, 4], rows[r, 5], rows[r, 6], rows[r, 7]
+        c, s = np.cos(yaw), np.sin(yaw)
+        rx, ry, rz = x - ex, y - ey, z0 + 0.5 * H - ez
+        d2 = rx * rx + ry * ry + rz * rz
+        d2_all[r] = d2
+        if d2 > lim2:
+            continue
+        lx = -rx * c - ry * s  # the eye in the box frame: along, right, above the bottom
+        ly = rx * s - ry * c
+        hz = ez - z0
+        v = (lx - 0.5 * L > 0, -lx - 0.5 * L > 0, ly - 0.5 * W > 0, -ly - 0.5 * W > 0, hz - H > 0, -hz > 0)
+        if not (v[0] or v[1] or v[2] or v[3] or v[4] or v[5]):
+            continue
+        zmax, zsum = -1e30, 0.0
+        for j in range(9):
+            if j < 8:
+                wx = x + dx8[j] * L * c - dy8[j] * W * s
+                wy = y + dx8[j] * L * s + dy8[j] * W * c
+                wz = z0 + (H if j >= 4 else 0.0)
+            else:  # a light's lamp, in front of its housing
+                wx, wy, wz = x + off * c, y + off * s, z0 + 0.5 * H
+            px, py, pz = wx - ex, wy - ey, wz - ez
+            for i in range(3):
+                cam[r, j, i] = rot[i, 0] * px + rot[i, 1] * py + rot[i, 2] * pz
+            if j < 8:
+                zmax = max(zmax, cam[r, j, 2])
+                zsum += cam[r, j, 2]
+        if zmax < NEAR:
+            continue
+        inside = True
+        for p in range(4):
+            lo = 1e30
+            for j in range(8):
+                lo = min(lo, planes[p, 0] * cam[r, j, 0] + planes[p, 1] * cam[r, j, 1] + planes[p, 2] * cam[r, j, 2])
+            if lo > 0.0:
+                inside = False
+        if not inside:
+            continue
+        if f * np.sqrt(L * L + W * W + H * H) < lod_px * max(zsum * 0.125, NEAR):
+            continue
+        for i in range(6):
+            vis_all[r, i] = v[i]
+        dot_all[r] = c * rx + s * ry + off
+        at[r] = k
+        k += 1
+    pts = np.empty((k, 9, 3))
+    vis = np.empty((k, 6), np.bool_)
+    shaded = np.empty((k, 6, 3), np.uint8)
+    light = np.empty((k, 6, 3))
+    fog = np.empty(k)
+    dist = np.empty(k)
+    dot = np.empty(k)
+    n_ent = 0
+    for r in range(nr):
+        n_ent = max(n_ent, ent[r] + 1)
+    first = np.full(n_ent, -1, np.int64)
+    for r in range(nr):
+        if first[ent[r]] < 0:
+            first[ent[r]] = r
+    key = np.empty(k)
+    sx, sy, sz = sun_dir[0], sun_dir[1], sun_dir[2]
+    for r in range(nr):
+        q = at[r]
+        if q < 0:
+            continue
+        pts[q] = cam[r]
+        vis[q] = vis_all[r]
+        c, s = np.cos(rows[r, 7]), np.sin(rows[r, 7])
+        lam = (sx * c + sy * s, -sx * c - sy * s, sy * c - sx * s, -sy * c + sx * s, sz, -sz)
+        d = np.sqrt(d2_all[r])
+        fg = fog_max * (1.0 - np.exp(-d / visib))
+        fog[q], dist[q], dot[q] = fg, d, dot_all[r]
+        key[q] = -d2_all[first[ent[r]]]
+        for i in range(6):
+            li = ambient + sun * max(lam[i], 0.0)
+            for ch in range(3):
+                lt = li * tint[ch]
+                light[q, i, ch] = lt
+                col = np.rint(albedo[r, i, ch] * (lt * (gain * (1.0 - fg))) + (fog_rgb[ch] * gain) * fg)
+                shaded[q, i, ch] = np.uint8(min(max(col, 0.0), 255.0))
+    order = np.argsort(key, kind="mergesort")  # stable: rows of an object, and ties, in row order
+    return at, pts, vis, shaded, light, fog, dist, dot, order

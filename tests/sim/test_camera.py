@@ -265,7 +265,11 @@ def test_renderer_pixels_match_project():
     want = _fixed(uv[ok])
     assert np.abs(got - want).max() <= 1  # fixed point: 1/16 px, equal up to rounding ties
     assert (got == want).mean() > 0.999
-    np.testing.assert_array_equal(cam._pixels_small(pc[:5].tolist()), got[:5])
+    # The compiled rasteriser's own projection (raster._to_px) is the same conversion.
+    from eta_bench.sim import raster
+
+    mine = np.array([raster._to_px(*p, cam._cam) for p in pc.tolist()])
+    np.testing.assert_array_equal(mine, got)
 
 
 def test_overlapping_ground_polygons_of_one_colour_fill_their_union():
