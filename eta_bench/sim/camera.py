@@ -499,7 +499,7 @@ class Camera:
         # Fog on the ground: bands of rows of about one alpha, by the distance each row sees.
         d = self._ground_depth(np.arange(hv, h) + 0.5)
         alpha = fog_max * (1.0 - np.exp(-d / vis))
-        bands, r0 = [], None
+        bands, r0, cur = [], None, 0.0
         q = np.round(alpha / 0.08) * 0.08
         for i, a in enumerate(q.tolist()):
             if r0 is not None and a != cur:
