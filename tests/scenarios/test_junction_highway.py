@@ -201,9 +201,15 @@ def test_hazards_stand_where_bench2drive_puts_them():
     env = _build("CrossingBicycleFlow", {})
     w = env.world
     assert _run_until(env, lambda wd: wd.walkers)
-    # The source: the farthest start of a bicycle's path (pre-filled ones start part-way).
-    source = max(_ahead_of_trigger(w, b.path[0]) for b in w.walkers)
+    # The pre-filled bicycles start part-way along the path; the first one the flow spawns
+    # after them starts at its source.
+    prefilled = list(w.walkers)  # the objects, not their ids: a removed one's id is reused
+    spawned = lambda wd: [b for b in wd.walkers if all(b is not o for o in prefilled)]
+    assert _run_until(env, spawned, 5.0)
+    new = spawned(w)
+    source = _ahead_of_trigger(w, new[0].path[0])
     assert 47.0 <= source <= 64.0
+    assert all(_ahead_of_trigger(w, b.path[0]) < source for b in w.walkers if b is not new[0])
 
 
 def test_highway_cut_in_car_appears_on_the_ramp_ahead_and_right():
