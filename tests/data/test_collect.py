@@ -130,7 +130,8 @@ collect("smoke", sys.argv[1], agent="cruise", routes=sys.argv[2].split(","), pro
 
 def test_sigkill_mid_collection_resumes_without_duplicates(tmp_path):
     out = tmp_path / "k"
-    routes = ["0046", "0086", "0146"]
+    # The short route first: it commits well within the deadline below, the other two take longer.
+    routes = ["0146", "0086", "0046"]
     proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(out), ",".join(routes)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     man = out / sh.MANIFEST_FILE
@@ -149,8 +150,8 @@ def test_sigkill_mid_collection_resumes_without_duplicates(tmp_path):
     assert 1 <= len(done_before) < len(routes)
     # Simulate a kill mid-append as well: a torn line and an incomplete route block.
     with open(man, "a") as f:
-        f.write(json.dumps({**rows[0], "route": "0146", "offset": 0, "n": 3}) + "\n")
-        f.write('{"route": "0086", "tick": 4, "sha')
+        f.write(json.dumps({**rows[0], "route": routes[-1], "offset": 0, "n": 3}) + "\n")
+        f.write('{"route": "%s", "tick": 4, "sha' % routes[1])
     s = collect("smoke", str(out), agent="cruise", routes=routes, resume=True, progress=False)
     assert s["skipped"] == len(done_before)
     rows, bad = sh.read_manifest(out)
