@@ -98,8 +98,14 @@ def _cli(*args, **kw):
                           text=True, cwd=ROOT, **kw)
 
 
+SHORT = "0086,0146,0196"  # smoke: MergerIntoSlowTraffic, PedestrianCrossing, a Vanilla turn
+
+
 def test_sigkill_then_resume_gives_one_record_each_and_the_same_scores(tmp_path):
-    base = ["run", "--agent", "cruise", "--suite", "smoke", "--seeds", "2", "--quiet"]
+    # Routes cruise finishes in seconds (on 0001 and 0046 it is pinned until the tick cap or
+    # blocked, minutes of wall time each).
+    base = ["run", "--agent", "cruise", "--suite", "smoke", "--routes", SHORT, "--seeds", "2",
+            "--quiet"]
     ref = _cli(*base, "--out", str(tmp_path / "ref"))
     assert ref.returncode == 0, ref.stderr
     reference = _records_by_key(tmp_path / "ref" / "results.json")
@@ -115,7 +121,7 @@ def test_sigkill_then_resume_gives_one_record_each_and_the_same_scores(tmp_path)
         assert res.returncode == 0, res.stderr
         data = load_results(out / "results.json")
         keys = [record_key(r) for r in data["_checkpoint"]["records"]]
-        assert len(keys) == len(set(keys)) == 10
+        assert len(keys) == len(set(keys)) == 6
         got = _records_by_key(out / "results.json")
         assert got.keys() == reference.keys()
         for k in got:
@@ -125,17 +131,17 @@ def test_sigkill_then_resume_gives_one_record_each_and_the_same_scores(tmp_path)
 
 def test_resume_with_more_seeds_adds_the_missing_ones_only(tmp_path):
     out = str(tmp_path / "r")
-    one = _cli("run", "--agent", "cruise", "--suite", "smoke", "--routes", "0046", "--quiet", "--out", out)
+    one = _cli("run", "--agent", "cruise", "--suite", "smoke", "--routes", "0146", "--quiet", "--out", out)
     assert one.returncode == 0, one.stderr
     first = _records_by_key(tmp_path / "r" / "results.json")
-    more = _cli("run", "--agent", "cruise", "--suite", "smoke", "--routes", "0046", "--quiet", "--out", out,
+    more = _cli("run", "--agent", "cruise", "--suite", "smoke", "--routes", "0146", "--quiet", "--out", out,
                 "--seeds", "3", "--resume")
     assert more.returncode == 0, more.stderr
     data = load_results(tmp_path / "r" / "results.json")
     got = _records_by_key(tmp_path / "r" / "results.json")
     assert len(got) == 3 and data["eta_bench"]["n_seeds"] == 3
     assert all(_scores(got[k]) == _scores(v) for k, v in first.items())  # rep 0 kept as it was
-    fewer = _cli("run", "--agent", "cruise", "--suite", "smoke", "--routes", "0046", "--quiet", "--out", out,
+    fewer = _cli("run", "--agent", "cruise", "--suite", "smoke", "--routes", "0146", "--quiet", "--out", out,
                  "--seeds", "2", "--resume")
     assert fewer.returncode == 2 and "--seeds >= 3" in fewer.stderr and len(fewer.stderr.strip().splitlines()) == 1
 
@@ -173,7 +179,7 @@ def test_latency_aware_run_applies_controls_late(latency, ticks):
 
 def test_example_agent_file_runs(tmp_path):
     s = run(RunConfig(agent=str(ROOT / "examples" / "minimal_agent.py"), suite="smoke",
-                      routes=(load_suite("smoke").routes[0].route_id,), out=str(tmp_path / "ex"),
+                      routes=("0146",), out=str(tmp_path / "ex"),
                       progress=False))
     rec = load_results(s.results)["_checkpoint"]["records"][0]
     assert rec["eta_bench"]["agent"] == "minimal"
@@ -181,7 +187,7 @@ def test_example_agent_file_runs(tmp_path):
 
 
 def test_video_is_written(tmp_path):
-    s = run(RunConfig(agent="cruise", suite="smoke", routes=(load_suite("smoke").routes[1].route_id,),
+    s = run(RunConfig(agent="cruise", suite="smoke", routes=("0146",),
                       out=str(tmp_path / "v"), video=True, progress=False))
     videos = list(Path(s.out).glob("videos/*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 10_000
@@ -195,7 +201,7 @@ def test_video_is_written(tmp_path):
 def test_existing_results_are_not_overwritten_without_resume(tmp_path):
     from eta_bench.runner import RunError
 
-    cfg = RunConfig(agent="cruise", suite="smoke", routes=("0046",), out=str(tmp_path / "x"),
+    cfg = RunConfig(agent="cruise", suite="smoke", routes=("0146",), out=str(tmp_path / "x"),
                     progress=False)
     run(cfg)
     before = (tmp_path / "x" / "results.json").read_bytes()
