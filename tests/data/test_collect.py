@@ -130,12 +130,13 @@ collect("smoke", sys.argv[1], agent="cruise", routes=sys.argv[2].split(","), pro
 
 def test_sigkill_mid_collection_resumes_without_duplicates(tmp_path):
     out = tmp_path / "k"
-    # The short route first: it commits well within the deadline below, the other two take longer.
-    routes = ["0146", "0086", "0046"]
+    # Routes cruise finishes in seconds (it is blocked on 0046 after 70 simulated s), the
+    # shortest first: it commits well within the deadline below.
+    routes = ["0146", "0196", "0086"]
     proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(out), ",".join(routes)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     man = out / sh.MANIFEST_FILE
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 240  # a loaded machine: the kill waits for the first commit
     try:
         while time.monotonic() < deadline and proc.poll() is None:
             if man.exists() and man.stat().st_size > 0:
