@@ -39,16 +39,19 @@ def test_ray_backend_matches_local(tmp_path):
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         assert ray.is_initialized() and ray.cluster_resources().get("CPU") == 2
-        routes = ("0001", "0046", "0086")
+        # Routes cruise finishes in seconds (on 0001 and 0046 it is pinned or blocked for
+        # minutes of simulated time).
+        routes = ("0086", "0146", "0196")
         kw = dict(agent="cruise", suite="smoke", routes=routes, workers=2, progress=False)
         r = run(RunConfig(out=str(tmp_path / "ray"), backend="ray", **kw))
         loc = run(RunConfig(out=str(tmp_path / "local"), backend="local", **kw))
         counted = run(RunConfig(out=str(tmp_path / "counted"), backend="ray",
-                                **{**kw, "agent": str(agent_file), "routes": ("0001", "0046", "0086", "0146")}))
+                                **{**kw, "agent": str(agent_file), "routes": ("0146", "0196"),
+                                   "seeds": 2}))
     finally:
         ray.shutdown()
-    # 4 routes on 2 workers: each worker loaded the agent once (the driver loads it once more to
-    # check it before the run starts)
+    # 4 runs (2 routes x 2 seeds) on 2 workers: each worker loaded the agent once (the driver
+    # loads it once more to check it before the run starts)
     assert counted.done == 4
     pids = agent_file.with_suffix(".log").read_text().split()
     assert len(pids) == len(set(pids)) <= 3, pids
