@@ -76,7 +76,9 @@ def test_check_same_as_compares_the_driving_of_two_runs(smoke_run, tmp_path):
     assert res.returncode == 0 and "5 routes in both; driven differently: 0" in res.stdout
     data = json.loads((smoke_run / "results.json").read_text())
     rec = data["_checkpoint"]["records"][1]
-    rec["status"] = "Failed - Agent got blocked"
+    # A status this record does not have (on world v2 cruise is blocked on smoke 0046).
+    other = ("Completed", "Failed - Agent got blocked")
+    rec["status"] = other[rec["status"] == other[0]]
     (tmp_path / "results.json").write_text(json.dumps(data))
     res = cli("check", "--results", smoke_run, "--same-as", tmp_path)
     assert res.returncode == 1 and f"driven differently: 1 ({rec['save_name']})" in res.stdout
