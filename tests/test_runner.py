@@ -99,7 +99,7 @@ def _cli(*args, **kw):
 
 
 COUNTING_AGENT = str(ROOT / "tests" / "resume_agent.py")
-KILL_ROUTES = ("0001", "0046", "0146", "0196")  # smoke: short routes, a few seconds each
+KILL_ROUTES = ("0146", "0196", "0086", "0046")  # smoke: the routes cruise ends soonest (0001: tick cap)
 
 
 def _resets(path) -> list[str]:
@@ -223,7 +223,7 @@ def test_latency_aware_run_applies_controls_late(latency, ticks):
 
 def test_example_agent_file_runs(tmp_path):
     s = run(RunConfig(agent=str(ROOT / "examples" / "minimal_agent.py"), suite="smoke",
-                      routes=(load_suite("smoke").routes[0].route_id,), out=str(tmp_path / "ex"),
+                      routes=("0146",), out=str(tmp_path / "ex"),
                       progress=False))
     rec = load_results(s.results)["_checkpoint"]["records"][0]
     assert rec["eta_bench"]["agent"] == "minimal"
@@ -231,7 +231,7 @@ def test_example_agent_file_runs(tmp_path):
 
 
 def test_video_is_written(tmp_path):
-    s = run(RunConfig(agent="cruise", suite="smoke", routes=(load_suite("smoke").routes[1].route_id,),
+    s = run(RunConfig(agent="cruise", suite="smoke", routes=("0146",),
                       out=str(tmp_path / "v"), video=True, progress=False))
     videos = list(Path(s.out).glob("videos/*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 10_000
@@ -245,7 +245,7 @@ def test_video_is_written(tmp_path):
 def test_existing_results_are_not_overwritten_without_resume(tmp_path):
     from eta_bench.runner import RunError
 
-    cfg = RunConfig(agent="cruise", suite="smoke", routes=("0046",), out=str(tmp_path / "x"),
+    cfg = RunConfig(agent="cruise", suite="smoke", routes=("0146",), out=str(tmp_path / "x"),
                     progress=False)
     run(cfg)
     before = (tmp_path / "x" / "results.json").read_bytes()
