@@ -11,6 +11,7 @@ from eta_bench.scenarios.registry import ScenarioError
 from eta_bench.scenarios.types import urban
 from eta_bench.sim import actors as ac
 from eta_bench.sim.world import RouteSpec
+from eta_bench.sim.traffic import BackgroundCar
 
 URBAN = sorted(n for n, st in registry.all_types().items()
                if st.builder.__module__ == urban.__name__)
@@ -86,7 +87,9 @@ def test_route_trigger_and_actors_lie_in_bench2drive_ranges(name):
         if actor is None:
             continue
         kind, lo, hi = actor
-        found = [_station(a) - trig for a in w.actors() if ac.actor_kind(a) == kind]
+        # The scenario's own actors, not the background cars or the parked cars of the strips.
+        found = [_station(a) - trig for a in w.actors() if ac.actor_kind(a) == kind
+                 and not isinstance(a, BackgroundCar) and getattr(a, "role", None) != "parked"]
         assert found, f"no {kind} in {name}"
         first = max(found) if name == "InvadingTurn" else min(found)
         assert lo - 0.5 <= first <= hi + 0.5, (end, first)
@@ -165,6 +168,7 @@ def test_point_flow_spaces_its_cars_by_the_interval_and_removes_them_at_the_sink
     w = World(roads.straight_road(300.0, 1, 1), np.random.default_rng(0))
     w.set_route([Leg(("a", "b", 0), 0.0, 20.0)])
     w.spawn_ego()
+    w.background.enabled = False  # the flow's cars alone
     flow = PointFlow(w, ("b", "a", 0), 50.0, 200.0, 10.0, (30.0, 60.0), w.rng)
     gaps, seen = [], set()
     for _ in range(int(60.0 / DT)):
@@ -215,7 +219,9 @@ def test_opposite_flow_cars_never_turn_into_the_ego_lane():
     w = env.world
     for _ in range(int(40.0 / DT)):
         env.tick([np.clip(3.0 - w.ego.speed, -1, 1) if w.ego.position[0] < 80 else -1.0, 0.0])
-        assert not [v for v in w.road.vehicles if v is not w.ego and v.position[1] > -1.75]
+        # The flow's oncoming cars; the background cars drive in the ego's own direction.
+        assert not [v for v in w.road.vehicles
+                    if isinstance(v, urban.OncomingCar) and v.position[1] > -1.75]
     assert any(isinstance(v, urban.OncomingCar) for v in w.road.vehicles)
 
 
