@@ -155,6 +155,8 @@ def test_kinematics_by_difference_over_one_tick():
 
 
 def test_light_state_and_time_held():
+    """The red-light type: all lights red for 5 s, then the ego's light green, the others red
+    for good. Each light's clock restarts at its change and runs on otherwise."""
     env = _env("VanillaSignalizedTurnEncounterRedLight", {"turn": "right"})
 
     class Stand:
@@ -168,18 +170,25 @@ def test_light_state_and_time_held():
         obs = env.observation((), privileged=True)
         seen.append([(tl.state, tl.held) for tl in obs.snapshot.lights])
     world_lights = env.world.lights
+    changed = 0
     for k, tl in enumerate(world_lights):
         states = [s[k][0] for s in seen]
         helds = [s[k][1] for s in seen]
         assert states[-1] == tl.state(obs.snapshot.time)
         changes = [i for i in range(1, len(states)) if states[i] != states[i - 1]]
-        assert changes, "a light changes within 15 s"
+        if changes:
+            changed += 1
+            assert [(states[i - 1], states[i]) for i in changes] == [("red", "green")]
+            assert (changes[0] + 1) * DT == pytest.approx(5.0, abs=2 * DT)
+        else:
+            assert set(states) == {"red"}
         for i in changes:
             assert helds[i] < 2 * DT  # the clock restarts at a change
             assert helds[i - 1] > helds[i]
         for i in range(1, len(states)):
             if i not in changes:
                 assert helds[i] == pytest.approx(helds[i - 1] + DT)
+    assert changed == 1, "only the ego's light turns green"
 
 
 def test_road_map_matches_the_lanes():
