@@ -162,6 +162,8 @@ class LateralPlanner:
         self.pass_target: set | None = None  # actor indices of the obstacle being passed
         self.gates: list[tuple[float, str]] = []  # (route s of a waiting point [m], cause)
         self.v_align: float | None = None
+        self.lean: tuple[float, float] | None = None  # (route s [m], offset [m]) of a deferred pass
+        self.shift_own = np.zeros(plan.P)  # the shift without the lean
 
     def update(self, snap: Snapshot, acts: Actors, s_e, v, v_nom) -> np.ndarray:
         """Plan this tick's lateral moves; returns the shifted path (Shape: (P, 2))."""
@@ -266,12 +268,13 @@ class LateralPlanner:
         cfg, plan = self.cfg, self.plan
         self.pass_target = None
         if acts.n == 0:
+            self.lean = None
             return
         for sh in self.shifts:
             if sh.kind == "overtake" and s_e < sh.s1 + sh.r_out:
                 self._maybe_abort(snap, acts, sh, s_e, v, v_nom)
                 return  # one pass at a time
-        base = plan.base + self.shift[:, None] * plan.right
+        base = plan.base + self.shift_own[:, None] * plan.right
         cor = corners(acts.pos, acts.yaw, acts.len, acts.wid)
         sl, lat, _ = plan.project(cor, base, s_e, back=0.0, fwd=cfg.overtake_detect_range)
         band = EGO_W / 2 + cfg.idm_lateral_margin
@@ -282,6 +285,7 @@ class LateralPlanner:
         ahead = (s_min > s_e) & (s_min < s_e + cfg.overtake_detect_range)
         cand = np.nonzero(on & slow & ahead)[0]
         if len(cand) == 0:
+            self.lean = None
             return
         # Cluster: everything slow/static on or near the path within 15 m of each other.
         near = np.nonzero(slow & (lat.min(1) < band + 1.5) & (lat.max(1) > -band - 1.5) &
@@ -338,6 +342,12 @@ class LateralPlanner:
                 self.shifts.append(Shift(s0, rp, np.inf, 0.0, -LANE_SHIFT, "overtake"))
             else:
                 self.v_align = gap_speed(snap, acts, lanes, v_nom)
+                if s_a - s_e < cfg.idm_obstacle_s0 + EGO_L + 2 * cfg.lane_change_ramp_min \
+                        and self.lean is None:
+                    # Lean towards the side lane (as a deferred lane change does): its traffic
+                    # takes a car within lane width / 2 + 1 m of its lane for a leader and
+                    # stops behind it, which opens the gap.
+                    self.lean = (s_e + 1.0, -cfg.lane_change_nudge)
             return
         oncoming = [x for x in road.road_lanes(li[1], li[0]) if x in plan.route_lanes]
         if not oncoming:
@@ -420,4 +430,8 @@ class LateralPlanner:
             up = ramp((s - x.s0) / max(x.r_in, 1e-3))
             down = 1.0 if not np.isfinite(x.s1) else 1.0 - ramp((s - x.s1) / max(x.r_out, 1e-3))
             sh += x.offset * up * down
+        self.shift_own = sh.copy()
+        if self.lean is not None:
+            # The lean (leftwards) holds until a pass shifts the path further that way.
+            sh = np.minimum(sh, self.lean[1] * ramp((s - self.lean[0]) / self.cfg.lane_change_ramp_min))
         return sh
