@@ -1,6 +1,8 @@
 """A read-only snapshot of the present world state for privileged agents: never its script."""
 from __future__ import annotations
 
+
+import dataclasses
 import types
 from dataclasses import dataclass
 
@@ -281,6 +283,7 @@ class SnapshotBuilder:
     def __init__(self, world):
         self.road = road_map(world.layout)
         self.route = ego_route(world)
+        self._two_ways = world.two_ways
         self.stop_signs = tuple(StopSignState(tuple(ss.lane), float(ss.s)) for ss in world.stop_signs)
         self._prev: dict[int, tuple[int, float, float, float]] = {}  # id -> (tick, vx, vy, yaw)
         self._light_since: dict[int, tuple[str, float]] = {}
@@ -323,6 +326,10 @@ class SnapshotBuilder:
         from eta_bench.sim import actors as ac
 
         self.observe_lights(world)
+        if world.two_ways != self._two_ways:
+            # The oncoming lanes count as route lanes while a TwoWays scenario runs.
+            self._two_ways = world.two_ways
+            self.route = dataclasses.replace(self.route, lanes=ego_route(world).lanes)
         t = int(world.tick)
         ego = self._actor(world.ego, "ego", t, _lane_of(world.ego))
         acts = []

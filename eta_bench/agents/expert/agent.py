@@ -65,8 +65,10 @@ class ExpertAgent(Agent):
         snap = obs.snapshot
         if snap is None:
             raise RuntimeError("the expert is privileged: it needs obs.snapshot")
-        if self._route is not snap.route:
+        if self._route is None or self._route.points is not snap.route.points:
             self._setup(snap)
+        self._route = snap.route
+        self.plan.route_lanes = set(snap.route.lanes)  # grows while a TwoWays scenario runs
         cfg, plan = self.cfg, self.plan
         ego = snap.ego
         v, pos = ego.speed, ego.position
