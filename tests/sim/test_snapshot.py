@@ -225,3 +225,20 @@ def test_the_privileged_example_agent_reads_the_snapshot():
     kinds = {e.kind for e in log.events}
     assert EventKind.COLLISION_VEHICLE not in kinds, kinds
     assert log.trace["speed"].min() < 1.0  # it stopped behind the braking car
+
+
+def test_route_lanes_follow_the_two_ways_flag():
+    """While a TwoWays scenario runs, the oncoming lanes count as the ego's route lanes (the
+    wrong-direction check is off); the route's points stay the same object."""
+    env = _env("AccidentTwoWays")
+    before = env.observation((), privileged=True).snapshot.route
+    own = set(before.lanes)
+    oncoming = {(b, a, i) for (a, b, _) in own
+                for i in range(len(env.world.layout.network.graph.get(b, {}).get(a, [])))}
+    assert oncoming and not oncoming & own
+    env.world.two_ways = True
+    during = env.observation((), privileged=True).snapshot.route
+    assert oncoming <= set(during.lanes) and own <= set(during.lanes)
+    assert during.points is before.points
+    env.world.two_ways = False
+    assert set(env.observation((), privileged=True).snapshot.route.lanes) == own
