@@ -61,6 +61,12 @@ class _Manners(ac.TrafficCar):
         connector for a leader (within a lane width of the arc), and two such cars wait for
         each other for good. There, only a car in this car's path (laterally within the two
         half widths) and heading its way (within 45 degrees) leads it."""
+        if self.road is not None and other in self.road.objects and self.lane is not None:
+            # A prop (cone, sign, debris) beside the lane is no leader: highway-env's lane test
+            # reaches 1 m past the lane's edge, so a cone line at the next lane's edge would
+            # stop this lane's traffic for good; CARLA's traffic brakes only for its own path.
+            lat = abs(self.lane.local_coordinates(other.position)[1])
+            return lat < (self.WIDTH + other.WIDTH) / 2 + 0.3
         lane = getattr(other, "lane_index", None)
         if lane == self.lane_index or (self.lane_index not in self.connectors
                                        and lane not in self.connectors):

@@ -237,7 +237,9 @@ def _construction(p: dict, rng, two_ways: bool) -> World:
         props.append(w.add_prop_on_lane("cone", lane, X0 + c + 2.0 * (k + 1), -0.425 * W))
     for k in range(3):
         props.append(w.add_prop_on_lane("cone", lane, X0 + c + 8.0, -0.425 * W + 1.0 * (k + 1)))
-    w.when_progress(trig, lambda ww: ww.background.remove_lane(lane))
+    # The props stand from the start (Bench2Drive moves them in at the trigger, where its
+    # RemoveRoadLane clears the lane): cars ahead would queue at them before the trigger.
+    w.when_progress(0.0, lambda ww: ww.background.remove_lane(lane))
     reference = w.layout.lane(lane).position(X0 + c, 0.0)
     near = lambda ww: float(np.linalg.norm(ww.ego.position - reference)) < 30.0  # noqa: E731
     if two_ways:
