@@ -246,10 +246,10 @@ class BackgroundTraffic:
                 continue
             e = ego_s[id(ch)]
             for k in list(range(1, ROAD_FRONT + 1)) + [-k for k in range(1, ROAD_BACK + 1)]:
-                # At the ego's speed, as CARLA spawns them at rest beside a standing ego: a car
-                # placed at the limit 15 m behind a standing ego cannot stop in time.
+                # The cars behind start at the ego's speed (CARLA spawns them at rest beside a
+                # standing ego): one placed at the limit 15 m behind a standing ego cannot stop.
                 self._spawn_on_chain(ch, e + k * ROAD_SPACING, check_ego=False,
-                                     speed=float(w.ego.speed))
+                                     speed=None if k > 0 else float(w.ego.speed))
 
     def step(self) -> None:
         """Once per tick before the physics: spawn, remove, set target speeds."""
