@@ -52,7 +52,7 @@ def test_stops_at_red_light_and_completes():
         if agent.plan_record().get("speed_cause", "").startswith("light") and obs.speed < 0.1:
             standing.append(obs.tick)
 
-    env, _ = _drive("VanillaSignalizedTurnEncounterRedLight", {"turn": "right", "red_left": 12.0},
+    env, _ = _drive("VanillaSignalizedTurnEncounterRedLight", {"turn": "right"},
                     each=each)
     assert env.monitor.termination.value == "reached"
     assert EventKind.RED_LIGHT not in _kinds(env)
@@ -117,7 +117,7 @@ def test_left_turn_waits_short_of_the_oncoming_lanes():
             worst.append(min(abs(ln.local_coordinates(env.world.ego.position)[1])
                              for ln in lanes if 0 <= ln.local_coordinates(env.world.ego.position)[0] <= ln.length))
 
-    env, _ = _drive("NonSignalizedJunctionLeftTurn", {"flow_gap": 3.3}, seed=3, each=each)
+    env, _ = _drive("NonSignalizedJunctionLeftTurn", {}, seed=3, each=each)
     assert env.monitor.termination.value == "reached"
     assert not _kinds(env)
     assert worst and min(worst) > LANE_WIDTH / 2 + 1.0
