@@ -49,8 +49,13 @@ def test_lane_following_keeps_the_lane_and_stops_at_a_red_line():
     p0 = ln.position(s_line - 10.0 - a.length / 2, 0.0)
     a = actor(*p0, heading=ln.heading_at(0.0), speed=12.0, lane=lane)
     pts, lanes = fc.follow_lane(snap, a, t)
-    assert np.linalg.norm(pts[-1] - pts[0]) == pytest.approx(12.0 * 8.0, rel=0.02)
     assert len(lanes) > 1 and lanes[1] in ln.successors
+    # It keeps 12 m/s (3 m a step) past the line until its lanes run out, where it stands.
+    road_left = ln.length - ln.local_coordinates(pts[0])[0] + sum(snap.road.lane(x).length for x in lanes[1:])
+    steps = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    assert steps.sum() == pytest.approx(min(12.0 * 8.0, road_left), abs=0.05)
+    moving = steps[steps > 1e-9]
+    assert np.allclose(moving[:-1], 12.0 * 0.25) and moving[-1] <= 12.0 * 0.25 + 1e-9
     # Green: no stop either.
     assert fc.red_line_gap(dataclasses.replace(snap, lights=()), a) is None
 
