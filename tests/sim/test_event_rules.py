@@ -2,7 +2,8 @@
 
 Most tests place the ego by hand, tick by tick, and ask the event monitor what it saw, so that
 a rule's limit (5 s, 5 m, 0.1 m/s, 99 %, 10 m, the stop zone, lane margins) can be met exactly;
-the driving ones step the real env. None depends on a suite route's geometry.
+the collision ones drive it into the actor at a set speed, the physics resolving each step, and
+the others that drive step the real env. None depends on a suite route's geometry.
 """
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 from eta_bench.record import DT, EventKind, Termination
+from eta_bench.sim import actors as ac
 from eta_bench.sim import events as E
 from eta_bench.sim import roads
 from eta_bench.sim.env import EtaEnv
@@ -50,6 +52,20 @@ class Probe:
         w.tick += 1
         self.physics.resolve()
         return self.m.update()
+
+    def drive(self, x1, speed=10.0, y=0.0, t=None):
+        """Drive the ego along y from where it stands towards x1 at `speed` [m/s], speed x DT a
+        tick, each step resolved by the physics; stops on the first tick with a contact and
+        returns that tick's contacts ([] when it got to x1 untouched). `t`: the clock of the
+        first tick."""
+        x = float(self.w.ego.position[0])
+        while x < x1 - 1e-9:
+            x = min(x + speed * DT, x1)
+            self.at(x, y=y, speed=speed, t=t)
+            t = None
+            if self.physics.contacts:
+                return self.physics.contacts
+        return []
 
     def walk(self, x0, x1, step=0.5, **kw):
         """Move along x from x0 to x1 (inclusive) in `step` metres; stops at a termination."""
@@ -181,58 +197,72 @@ def _parked(w, x=30.0):
     return w.add_prop_on_lane("parked", LANE, x)
 
 
-@pytest.mark.xfail(reason="placed by hand into an actor; contacts now come from the physics of a "
-                          "driven step, so these collision cases need driving into the actor", strict=False)
 def test_the_same_actor_within_5_s_counts_once_and_after_5_s_again():
-    for gap, n in ((4.9, 1), (5.0, 2), (5.1, 2)):
+    # The car's rear is at 27.7 m, the ego's front 2.5 m ahead of its centre: from 25.0 m the
+    # first tick at 10 m/s (0.5 m) runs into it, on a clock set to the tick.
+    for gap, n in ((4.9, 1), (4.95, 1), (5.0, 2), (5.1, 2)):  # 4.95: the last tick before 5 s
         p = Probe()
         car = _parked(p.w)
-        p.at(30.0, t=1.0)  # contact
-        p.at(10.0, t=1.5)  # apart
+        p.at(25.0, speed=0.0)
+        assert p.drive(30.0, t=1.0) and p.w.time == 1.0
+        p.at(10.0, speed=0.0)  # backed away
         car.position = np.array([60.0, 0.0])  # the same actor, 30 m further on
-        p.at(60.0, t=1.0 + gap)
+        p.at(55.0, speed=0.0)
+        assert p.drive(70.0, t=1.0 + gap) and p.w.time == 1.0 + gap
         assert p.kinds() == [EventKind.COLLISION_VEHICLE] * n, gap
 
 
-@pytest.mark.xfail(reason="placed by hand into an actor; contacts now come from the physics of a "
-                          "driven step, so these collision cases need driving into the actor", strict=False)
 def test_a_collision_within_5_m_of_the_last_counts_once():
-    for dx, n in ((4.9, 1), (5.0, 2), (5.1, 2)):
+    # The same run-up to another car dx further on: the ego stops dx further on. The physics
+    # leaves each stop within 1e-6 m of the other (not exactly dx), hence no case at 5.0 m.
+    for dx, n in ((4.9, 1), (4.99, 1), (5.01, 2), (5.1, 2)):
         p = Probe()
-        _parked(p.w, 30.0)
-        _parked(p.w, 30.0 + dx)  # another actor
-        p.at(30.0 - 4.0, t=1.0)  # touches the first only (its rear half)
+        first = _parked(p.w, 30.0)
+        p.at(24.0, speed=0.0)
+        p.drive(40.0)
         assert p.kinds() == [EventKind.COLLISION_VEHICLE]
-        p.at(30.0 - 4.0 + dx, t=1.5)  # now only the second, dx further on
+        p.at(20.0, speed=0.0)  # backed away; the first car is towed off
+        p.w.road.objects.remove(first)
+        second = _parked(p.w, 30.0 + dx)  # another actor
+        p.at(24.0 + dx, speed=0.0)
+        assert p.drive(40.0 + dx)[0].actor is second
         assert len(p.m.events) == n, dx
+        assert p.m.events[0].x == pytest.approx(p.w.ego.position[0] - dx, abs=1e-6)
 
 
-@pytest.mark.xfail(reason="placed by hand into an actor; contacts now come from the physics of a "
-                          "driven step, so these collision cases need driving into the actor", strict=False)
 def test_a_standing_ego_is_not_at_fault_a_moving_one_is():
+    # Creeping into the car from 1 cm short of it, speed x DT a tick.
     for speed, n in ((0.09, 0), (0.1, 1), (0.11, 1)):
         p = Probe()
-        _parked(p.w)
-        p.at(30.0, speed=speed)
+        car = _parked(p.w)
+        p.at(25.19, speed=0.0)
+        (c,) = p.drive(26.0, speed=speed)
+        assert c.actor is car and c.ego_speed == speed
         assert len(p.m.events) == n, speed
 
 
-@pytest.mark.xfail(reason="placed by hand into an actor; contacts now come from the physics of a "
-                          "driven step, so these collision cases need driving into the actor", strict=False)
 def test_collision_kinds_follow_the_other_actor():
     cases = [("pedestrian", EventKind.COLLISION_PEDESTRIAN), ("bicycle", EventKind.COLLISION_VEHICLE),
-             ("vehicle", EventKind.COLLISION_VEHICLE), ("cone", EventKind.COLLISION_LAYOUT),
-             ("debris", EventKind.COLLISION_LAYOUT), ("door", EventKind.COLLISION_VEHICLE),
+             ("vehicle", EventKind.COLLISION_VEHICLE), ("emergency", EventKind.COLLISION_VEHICLE),
+             ("cone", EventKind.COLLISION_LAYOUT), ("door", EventKind.COLLISION_VEHICLE),
              ("accident", EventKind.COLLISION_VEHICLE), ("parked", EventKind.COLLISION_VEHICLE)]
     for kind, expected in cases:
         p = Probe()
         if kind in ("pedestrian", "bicycle", "vehicle"):
-            p.w.add_walker([[30.0, 0.0], [30.0, 0.1]], 0.0, kind)
+            other = p.w.add_walker([[30.0, 0.0], [30.0, 0.1]], 0.0, kind)
+        elif kind == "emergency":
+            other = p.w.add_car(LANE, 30.0, 0.0, cls=ac.EmergencyVehicle)
         else:
-            p.w.add_prop_on_lane(kind, LANE, 30.0)
-        p.at(30.0)
+            other = p.w.add_prop_on_lane(kind, LANE, 30.0)
+        p.at(20.0, speed=0.0)
+        assert [c.actor for c in p.drive(40.0)] == [other], kind
         assert p.kinds() == [expected], kind
         assert p.m.events[0].other_kind == kind
+    # Debris is flat (as in CARLA): driven over, no contact and no event.
+    p = Probe()
+    p.w.add_prop_on_lane("debris", LANE, 30.0)
+    p.at(20.0, speed=0.0)
+    assert p.drive(40.0) == [] and p.kinds() == []
 
 
 # --- collisions with moving actors, in the real env --------------------------------------------
@@ -415,8 +445,6 @@ def test_driving_against_the_route_lanes_direction_is_off_route():
 
 # --- what an event records --------------------------------------------------------------------
 
-@pytest.mark.xfail(reason="placed by hand into an actor; contacts now come from the physics of a "
-                          "driven step, so these collision cases need driving into the actor", strict=False)
 def test_an_event_records_tick_position_text_and_the_other_actor():
     p = Probe(roads.straight_road(400.0, 2), [Leg(LANE1, 0.0, 100.0)],
               extra=_light("red", lane=LANE1))
@@ -427,12 +455,15 @@ def test_an_event_records_tick_position_text_and_the_other_actor():
     assert e.y == y and 50.0 + p.half <= e.x < 50.0 + p.half + 0.5
     assert e.tick == int(round((e.x - 0.0) / 0.5)) + 1  # one tick per 0.5 m from x = 0
     assert e.detail == f"Agent ran a red light 0 at (x={e.x:.1f}, y={y:.1f}, z=0.0)"
+    # Into a parked car from behind: the ego stops with its front at the car's rear (27.7 m).
     q = Probe()
     car = q.w.add_prop_on_lane("parked", LANE, 30.0, lateral=0.5)
-    q.at(30.0, y=0.7)
+    q.at(20.0, y=0.7, speed=0.0)
+    q.drive(40.0, y=0.7)
     (c,) = q.m.events
-    assert (c.other_id, c.other_kind, c.y) == (car.actor_id, "parked", 0.7)
-    assert c.detail == f"Agent collided against object with type=parked and id={car.actor_id} at (x=30.0, y=0.7, z=0.0)"
+    assert (c.other_id, c.other_kind, c.tick) == (car.actor_id, "parked", q.w.tick)
+    assert c.x == pytest.approx(27.7 - 2.5, abs=0.01) and c.y == pytest.approx(0.7, abs=1e-6)
+    assert c.detail == f"Agent collided against object with type=parked and id={car.actor_id} at (x=25.2, y=0.7, z=0.0)"
 
 
 def test_the_monitor_keeps_its_termination():
@@ -550,29 +581,29 @@ def test_a_car_in_the_next_lane_is_passed_without_contact():
     assert p.kinds() == []
 
 
-@pytest.mark.xfail(reason="placed by hand into an actor; contacts now come from the physics of a "
-                          "driven step, so these collision cases need driving into the actor", strict=False)
 def test_a_corner_contact_of_a_car_at_an_angle_counts():
-    # A parked car turned so that its diagonal lies along x, its near corner 0.09 m into the
-    # ego's front: centres 4.9 m apart, more than half the two lengths (4.8 m).
+    # A parked car turned so that its diagonal lies along x, its near corner 0.09 m short of
+    # where the ego's front is at x = 30: driving to 30 m, the ego touches it there (centres
+    # 4.9 m apart, more than half the two lengths, 4.8 m).
     p = Probe()
     car = p.w.add_prop("parked", [34.9, 0.0], yaw=float(np.arctan2(1.9, 4.6)))
-    p.at(30.0)
+    p.at(25.0, speed=0.0)
+    assert p.drive(30.0)
     assert p.kinds() == [EventKind.COLLISION_VEHICLE] and p.m.events[0].other_id == car.actor_id
+    assert 29.85 < p.m.events[0].x < 29.95
     q = Probe()
-    q.w.add_prop("parked", [35.1, 0.0], yaw=float(np.arctan2(1.9, 4.6)))  # 0.11 m short
-    q.at(30.0)
-    assert q.kinds() == []
+    q.w.add_prop("parked", [35.1, 0.0], yaw=float(np.arctan2(1.9, 4.6)))  # 0.11 m beyond
+    q.at(25.0, speed=0.0)
+    assert q.drive(30.0) == [] and q.kinds() == []
 
 
-@pytest.mark.xfail(reason="placed by hand into an actor; contacts now come from the physics of a "
-                          "driven step, so these collision cases need driving into the actor", strict=False)
 def test_collisions_away_from_the_x_axis():
     road = roads.straight_road(400.0, 3)
     p = Probe(road, [Leg(("a", "b", 2), 0.0, 100.0)])
     y = 2 * roads.LANE_WIDTH
-    p.w.add_prop_on_lane("cone", ("a", "b", 2), 30.0)
-    p.at(30.0, y=y)
+    cone = p.w.add_prop_on_lane("cone", ("a", "b", 2), 30.0)
+    p.at(20.0, y=y, speed=0.0)
+    assert [c.actor for c in p.drive(40.0, y=y)] == [cone]
     assert p.kinds() == [EventKind.COLLISION_LAYOUT]
 
 
@@ -619,16 +650,23 @@ def test_two_stop_signs_are_checked_each():
 
 
 
-@pytest.mark.xfail(reason="placed by hand into an actor; contacts now come from the physics of a "
-                          "driven step, so these collision cases need driving into the actor", strict=False)
 def test_every_actor_is_checked_whatever_comes_before_it():
-    # A far actor, one beside the lane and one already hit come first; the touching one counts.
+    # A far actor and one beside the lane come first in the world; the ego runs into a standing
+    # car, pushes it on for 12 m (in 2.4 s: the same actor, counted once) and clips a cone at
+    # the lane's right edge: on that tick the car, already hit, is the first contact, and the
+    # cone (12 m from the first collision) counts.
     p = Probe(roads.straight_road(400.0, 2))
     p.w.add_prop_on_lane("cone", LANE, 200.0)
     p.w.add_prop_on_lane("parked", LANE1, 30.0)
-    p.w.add_prop_on_lane("parked", LANE, 30.0)
-    p.at(30.0)
-    assert p.kinds() == [EventKind.COLLISION_VEHICLE]
+    car = p.w.add_car(LANE, 30.0, 0.0)
+    cone = p.w.add_prop_on_lane("cone", LANE, 40.0, -1.2)
+    p.at(24.0, speed=0.0)
+    while len(p.physics.contacts) < 2 and p.w.ego.position[0] < 60.0:
+        p.at(float(p.w.ego.position[0]) + 0.5, speed=10.0)  # pushing: 10 m/s into the car
+    assert [c.actor for c in p.physics.contacts] == [car, cone]
+    assert p.kinds() == [EventKind.COLLISION_VEHICLE, EventKind.COLLISION_LAYOUT]
+    assert [e.other_id for e in p.m.events] == [car.actor_id, cone.actor_id]
+    assert p.m.events[1].x - p.m.events[0].x == pytest.approx(12.0, abs=0.1)
 
 
 def test_a_light_over_two_lanes_counts_in_either():
