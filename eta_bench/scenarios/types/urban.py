@@ -161,6 +161,23 @@ def _speed_cap(w: World, near, speed: float, s_end: float) -> None:
 
 # --- obstacles in the ego lane (Overtaking) ------------------------------------------------------
 
+def _obstacle_street(p: dict, rng, two_ways: bool, s_ref: float) -> tuple[World, tuple]:
+    """The street of an obstacle in the ego lane and that lane: one lane each way whose
+    oncoming lane reaches past s_ref (TwoWays), else two one-way lanes, the ego on the right."""
+    if two_ways:
+        return _street(p, rng, 1, 1, reach=_opposite_reach(p, s_ref)), FWD0
+    return _street(p, rng, 2, ego_lane=FWD1), FWD1
+
+
+def _pass_obstacle(w: World, p: dict, two_ways: bool, near, s_ref: float, s_end: float) -> None:
+    """Once `near` holds: an opposite flow beside s_ref (TwoWays), else the background's speed
+    cap `speed`; both end at s_end."""
+    if two_ways:
+        _two_ways(w, p, near, s_ref, s_end)
+    else:
+        _speed_cap(w, near, float(p["speed"]), s_end)
+
+
 def _accident_scene(w: World, lane, s: float) -> list:
     """Police car at s, crashed cars at +10 and +16 m, all 0.3 W right of the lane centre."""
     police = w.add_prop_on_lane("accident", lane, X0 + s, 0.3 * W, length=4.9, width=2.0)
@@ -174,20 +191,12 @@ def _accident(p: dict, rng, two_ways: bool) -> World:
     s_last = trig + d + 16.0
     _fits(p, s_last, "the second crashed car")
     s_end = s_last + END_DRIVE
-    if two_ways:
-        w = _street(p, rng, 1, 1, reach=_opposite_reach(p, s_last))
-        lane = FWD0
-    else:
-        w = _street(p, rng, 2, ego_lane=FWD1)
-        lane = FWD1
+    w, lane = _obstacle_street(p, rng, two_ways, s_last)
     _warning(w, lane, X0 + trig)
     props = _accident_scene(w, lane, trig + d)
     w.when_progress(trig, lambda ww: ww.background.leave_space_in_front(d + 36.0))
     near = _near(w, props[1], 50.0)
-    if two_ways:
-        _two_ways(w, p, near, s_last, s_end)
-    else:
-        _speed_cap(w, near, float(p["speed"]), s_end)
+    _pass_obstacle(w, p, two_ways, near, s_last, s_end)
     w.when_progress(s_end, lambda ww: _remove(ww, *props))
     w.scenario_zone = (trig, s_end)
     return w
@@ -224,12 +233,7 @@ def _construction(p: dict, rng, two_ways: bool) -> World:
     c = trig + d
     _fits(p, c + 8.0, "the last cone")
     s_end = c + END_DRIVE
-    if two_ways:
-        w = _street(p, rng, 1, 1, reach=_opposite_reach(p, c))
-        lane = FWD0
-    else:
-        w = _street(p, rng, 2, ego_lane=FWD1)
-        lane = FWD1
+    w, lane = _obstacle_street(p, rng, two_ways, c)
     _warning(w, lane, X0 + trig)
     props = [w.add_prop_on_lane("cone", lane, X0 + c - 5.0, 0.0, length=0.4, width=1.2),
              w.add_prop_on_lane("debris", lane, X0 + c + 2.0, 0.0)]
@@ -242,10 +246,7 @@ def _construction(p: dict, rng, two_ways: bool) -> World:
     w.when_progress(0.0, lambda ww: ww.background.remove_lane(lane))
     reference = w.layout.lane(lane).position(X0 + c, 0.0)
     near = lambda ww: float(np.linalg.norm(ww.ego.position - reference)) < 30.0  # noqa: E731
-    if two_ways:
-        _two_ways(w, p, near, c, s_end)
-    else:
-        _speed_cap(w, near, float(p["speed"]), s_end)
+    _pass_obstacle(w, p, two_ways, near, c, s_end)
 
     def end(world: World) -> None:
         _remove(world, *props)
@@ -285,20 +286,12 @@ def _parked(p: dict, rng, two_ways: bool) -> World:
     s_car = trig + d
     _fits(p, s_car, "the parked car")
     s_end = s_car + END_DRIVE
-    if two_ways:
-        w = _street(p, rng, 1, 1, reach=_opposite_reach(p, s_car))
-        lane = FWD0
-    else:
-        w = _street(p, rng, 2, ego_lane=FWD1)
-        lane = FWD1
+    w, lane = _obstacle_street(p, rng, two_ways, s_car)
     _warning(w, lane, X0 + trig)
     car = w.add_prop_on_lane("parked", lane, X0 + s_car, 0.35 * W)
     w.when_progress(trig, lambda ww: ww.background.leave_space_in_front(d + 20.0))
     near = _near(w, car, 50.0)
-    if two_ways:
-        _two_ways(w, p, near, s_car, s_end)
-    else:
-        _speed_cap(w, near, float(p["speed"]), s_end)
+    _pass_obstacle(w, p, two_ways, near, s_car, s_end)
     w.when_progress(s_end, lambda ww: _remove(ww, car))
     w.scenario_zone = (trig, s_end)
     return w
