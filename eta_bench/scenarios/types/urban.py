@@ -210,8 +210,7 @@ def accident(p, rng):
     `distance` past the trigger; the ego changes to the left lane to pass them.
 
     Approximates: a straight two-lane one-way road instead of the town's (one of Bench2Drive's
-    five routes turns at 32 m); the props stand from the start instead of appearing at the
-    trigger (they are 40 m ahead of it)."""
+    five routes turns at 32 m)."""
     return _accident(p, rng, False)
 
 
@@ -223,8 +222,7 @@ def accident_two_ways(p, rng):
     within 50 m of it, a flow of oncoming cars spaced by `frequency` runs beside it, and the
     ego passes through the oncoming lane in one of its gaps.
 
-    Approximates: a straight road; the props stand from the start instead of appearing at the
-    trigger."""
+    Approximates: a straight road."""
     return _accident(p, rng, True)
 
 
