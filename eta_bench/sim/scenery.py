@@ -147,6 +147,15 @@ def _footprint(x, y, yaw, l, w) -> np.ndarray:
     return np.array([p + f - r, p + f + r, p - f + r, p - f - r])
 
 
+def _place(grid: _Grid, taken, p, size: float, put) -> None:
+    """Calls `put()` to build an object at p when its square footprint, `size` [m] across, is
+    free ground, and takes that ground."""
+    foot = _footprint(*p, 0.0, size, size)
+    if grid.free(taken, foot):
+        put()
+        grid.take(taken, foot)
+
+
 def _dead_end_extensions(network, reach: float = 150.0) -> list[np.ndarray]:
     """Footprints that carry each lane past a dead end (no lane going on from it)."""
     lanes = [ln for a in network.graph.values() for b in a.values() for ln in b]
@@ -294,6 +303,16 @@ def _sign(solids: _Solids, rng, p, n) -> None:
     solids.end(1.0)
 
 
+def _highway_sign(solids: _Solids, p, n) -> None:
+    solids.begin()
+    yaw = float(np.arctan2(-n[1], -n[0]))
+    solids.box(p[0], p[1], 0.0, 0.12, 0.12, 2.5, yaw, POLE)
+    plate = solids.box(*(p - n * 0.08), 2.5, 0.06, 3.0, 1.6, yaw, (170, 170, 170), sides=(30, 110, 60))
+    solids.decal(plate, 0, 0.08, 0.92, 0.12, 0.18, (236, 236, 236))
+    solids.decal(plate, 0, 0.2, 0.8, 0.45, 0.65, (236, 236, 236))
+    solids.end(1.6)
+
+
 def _building(solids: _Solids, rng, c, yaw, l, w, h) -> None:
     solids.begin()
     col = np.array(FACADE[int(rng.integers(len(FACADE)))]) + rng.uniform(-10, 10, 3)
@@ -317,24 +336,15 @@ def _urban_objects(grid: _Grid, ext, taken, rng, solids: _Solids) -> None:
         for k in range(len(pts)):
             n = _normal(grid, ext, pts[k], tan[k])
             if k >= next_lamp:
-                foot = _footprint(*pts[k], 0.0, 0.4, 0.4)
-                if grid.free(taken, foot):
-                    _lamp(solids, pts[k], n)
-                    grid.take(taken, foot)
+                _place(grid, taken, pts[k], 0.4, lambda: _lamp(solids, pts[k], n))
                 next_lamp = k + rng.uniform(34, 46)
             if k >= next_tree:
                 p = pts[k] + n * rng.uniform(1.2, 2.2)
-                foot = _footprint(*p, 0.0, 1.0, 1.0)
-                if grid.free(taken, foot):
-                    _tree(solids, rng, p, rng.uniform(0.8, 1.1))
-                    grid.take(taken, foot)
+                _place(grid, taken, p, 1.0, lambda: _tree(solids, rng, p, rng.uniform(0.8, 1.1)))
                 next_tree = k + rng.uniform(16, 30)
             if k >= next_sign:
                 p = pts[k] + n * 0.3
-                foot = _footprint(*p, 0.0, 0.3, 0.3)
-                if grid.free(taken, foot):
-                    _sign(solids, rng, p, n)
-                    grid.take(taken, foot)
+                _place(grid, taken, p, 0.3, lambda: _sign(solids, rng, p, n))
                 next_sign = k + rng.uniform(50, 110)
     # Buildings beyond the pavement, in a row along the street with gaps.
     for outline in grid.outlines(cv2.dilate(ext, _disk(KERB_W + PAVEMENT_W + 0.8))):
@@ -381,28 +391,13 @@ def _highway_objects(grid: _Grid, ext, taken, rng, solids: _Solids) -> None:
             n = _normal(grid, ext, pts[k], tan[k])
             if k >= next_tree:
                 p = pts[k] + n * rng.uniform(5.0, 30.0)
-                foot = _footprint(*p, 0.0, 2.0, 2.0)
-                if grid.free(taken, foot):
-                    _tree(solids, rng, p, rng.uniform(0.9, 1.4))
-                    grid.take(taken, foot)
+                _place(grid, taken, p, 2.0, lambda: _tree(solids, rng, p, rng.uniform(0.9, 1.4)))
                 next_tree = k + rng.uniform(6, 22)
             if k >= next_pole:
                 p = pts[k] + n * 1.8
-                foot = _footprint(*p, 0.0, 0.4, 0.4)
-                if grid.free(taken, foot):
-                    _lamp(solids, p, n, height=10.0)
-                    grid.take(taken, foot)
+                _place(grid, taken, p, 0.4, lambda: _lamp(solids, p, n, height=10.0))
                 next_pole = k + rng.uniform(40, 60)
             if k >= next_sign:
                 p = pts[k] + n * 2.5
-                foot = _footprint(*p, 0.0, 0.5, 0.5)
-                if grid.free(taken, foot):
-                    solids.begin()
-                    yaw = float(np.arctan2(-n[1], -n[0]))
-                    solids.box(p[0], p[1], 0.0, 0.12, 0.12, 2.5, yaw, POLE)
-                    plate = solids.box(*(p - n * 0.08), 2.5, 0.06, 3.0, 1.6, yaw, (170, 170, 170), sides=(30, 110, 60))
-                    solids.decal(plate, 0, 0.08, 0.92, 0.12, 0.18, (236, 236, 236))
-                    solids.decal(plate, 0, 0.2, 0.8, 0.45, 0.65, (236, 236, 236))
-                    solids.end(1.6)
-                    grid.take(taken, foot)
+                _place(grid, taken, p, 0.5, lambda: _highway_sign(solids, p, n))
                 next_sign = k + rng.uniform(120, 220)
