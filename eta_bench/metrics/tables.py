@@ -206,38 +206,16 @@ COMFORT_MODES: tuple[str, ...] = ("b2d", "physical")
 TS_JUNCTION_MARGIN = 8.0  # [m] Traffic_Signs credit: RC must pass first junction + this
 B2D_N_ROUTES = 220  # routes in the full Bench2Drive set (default for Bench2Drive's own files)
 
-# Bench2Drive's ability_benchmark.py lists exactly as that script spells them: four names
-# there match no scenario type (so those types count for no ability in its output), and
-# Traffic_Signs routes enter that ability twice. Used only to reproduce its numbers.
+# Bench2Drive's ability_benchmark.py lists: ABILITIES with four names misspelled, as that
+# script spells them (so those types count for no ability in its output), its abilities in its
+# order; Traffic_Signs routes enter that ability twice. Used only to reproduce its numbers.
+B2D_SCRIPT_SPELLING: dict[str, str] = {
+    "VehicleOpensDoorTwoWays": "VehicleOpenDoorTwoWays",
+    "MergerIntoSlowTraffic": "MergeIntoSlowTraffic",
+    "ParkingCrossingPedestrian": "ParkingCrossingPedestrain",
+    "VanillaNonSignalizedTurnEncounterStopsign": "VanillaNonSignalizedTurnEncouterStopsign",
+}
 B2D_SCRIPT_ABILITIES: dict[str, tuple[str, ...]] = {
-    "Overtaking": (
-        "Accident", "AccidentTwoWays", "ConstructionObstacle", "ConstructionObstacleTwoWays",
-        "HazardAtSideLaneTwoWays", "HazardAtSideLane", "ParkedObstacleTwoWays",
-        "ParkedObstacle", "VehicleOpenDoorTwoWays",
-    ),
-    "Merging": (
-        "CrossingBicycleFlow", "EnterActorFlow", "HighwayExit", "InterurbanActorFlow",
-        "HighwayCutIn", "InterurbanAdvancedActorFlow", "MergerIntoSlowTrafficV2",
-        "MergeIntoSlowTraffic", "NonSignalizedJunctionLeftTurn",
-        "NonSignalizedJunctionRightTurn", "NonSignalizedJunctionLeftTurnEnterFlow",
-        "ParkingExit", "SequentialLaneChange", "SignalizedJunctionLeftTurn",
-        "SignalizedJunctionRightTurn", "SignalizedJunctionLeftTurnEnterFlow",
-    ),
-    "Emergency_Brake": (
-        "BlockedIntersection", "DynamicObjectCrossing", "HardBreakRoute",
-        "OppositeVehicleTakingPriority", "OppositeVehicleRunningRedLight", "ParkingCutIn",
-        "PedestrianCrossing", "ParkingCrossingPedestrain", "StaticCutIn", "VehicleTurningRoute",
-        "VehicleTurningRoutePedestrian", "ControlLoss",
-    ),
-    "Give_Way": ("InvadingTurn", "YieldToEmergencyVehicle"),
-    "Traffic_Signs": (
-        "BlockedIntersection", "OppositeVehicleTakingPriority", "OppositeVehicleRunningRedLight",
-        "PedestrianCrossing", "VehicleTurningRoute", "VehicleTurningRoutePedestrian",
-        "EnterActorFlow", "CrossingBicycleFlow", "NonSignalizedJunctionLeftTurn",
-        "NonSignalizedJunctionRightTurn", "NonSignalizedJunctionLeftTurnEnterFlow",
-        "SignalizedJunctionLeftTurn", "SignalizedJunctionRightTurn",
-        "SignalizedJunctionLeftTurnEnterFlow", "T_Junction", "VanillaNonSignalizedTurn",
-        "VanillaSignalizedTurnEncounterGreenLight", "VanillaSignalizedTurnEncounterRedLight",
-        "VanillaNonSignalizedTurnEncouterStopsign",
-    ),
+    a: tuple(B2D_SCRIPT_SPELLING.get(t, t) for t in ABILITIES[a])
+    for a in ("Overtaking", "Merging", "Emergency_Brake", "Give_Way", "Traffic_Signs")
 }
