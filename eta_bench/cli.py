@@ -106,20 +106,27 @@ def cmd_run(a) -> int:
 
 # --- leaderboard and check -------------------------------------------------------------------------
 
-def cmd_leaderboard(a) -> int:
+def _read_results(paths, read):
+    """`read()` of results that must exist, its warnings printed as lines on stderr."""
     import warnings
 
-    from eta_bench.leaderboard import format_table, load_rows, plot_ds_vs_latency
-
-    for p in a.results:
+    for p in paths:
         if not os.path.exists(p):
             raise UsageError(f"results not found: {p}")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        rows = load_rows(a.results, n_routes=a.n_routes, comfort_mode=a.comfort,
-                         mixed_versions=a.mixed_versions)
+        value = read()
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
+    return value
+
+
+def cmd_leaderboard(a) -> int:
+    from eta_bench.leaderboard import format_table, load_rows, plot_ds_vs_latency
+
+    rows = _read_results(a.results, lambda: load_rows(a.results, n_routes=a.n_routes,
+                                                      comfort_mode=a.comfort,
+                                                      mixed_versions=a.mixed_versions))
     if not rows:
         raise UsageError(f"no results found in {' '.join(a.results)}")
     print(format_table(rows, a.format))
@@ -129,19 +136,11 @@ def cmd_leaderboard(a) -> int:
 
 
 def cmd_report(a) -> int:
-    import warnings
-
     from eta_bench.report import build_site, serve
 
-    for p in a.results:
-        if not os.path.exists(p):
-            raise UsageError(f"results not found: {p}")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        out = build_site(a.results, a.out, comfort_mode=a.comfort, mixed_versions=a.mixed_versions,
-                         n_routes=a.n_routes)
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
+    out = _read_results(a.results, lambda: build_site(a.results, a.out, comfort_mode=a.comfort,
+                                                      mixed_versions=a.mixed_versions,
+                                                      n_routes=a.n_routes))
     print(f"site: {out / 'index.html'}")
     if a.serve is not None:
         serve(out, a.serve)
@@ -281,6 +280,15 @@ def cmd_reproduce(a) -> int:
 
 # --- parser -----------------------------------------------------------------------------------------
 
+def _results_arguments(p: argparse.ArgumentParser) -> None:
+    """What `leaderboard` and `report` both read: results and how to group and score them."""
+    p.add_argument("results", nargs="+", help="results.json files or folders holding them")
+    p.add_argument("--n-routes", type=int, help="suite size for files that do not say it")
+    p.add_argument("--comfort", choices=("b2d", "physical"), default="b2d")
+    p.add_argument("--mixed-versions", action="store_true",
+                   help="allow rows of different world versions in one table, each marked")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="eta-bench", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -310,23 +318,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(fn=cmd_run)
 
     lb = sub.add_parser("leaderboard", help="tables from results files or run folders")
-    lb.add_argument("results", nargs="+", help="results.json files or folders holding them")
     lb.add_argument("--format", choices=("md", "csv", "latex", "json"), default="md")
     lb.add_argument("--plot", help="PNG of DS against latency")
-    lb.add_argument("--n-routes", type=int, help="suite size for files that do not say it")
-    lb.add_argument("--comfort", choices=("b2d", "physical"), default="b2d")
-    lb.add_argument("--mixed-versions", action="store_true",
-                    help="allow rows of different world versions in one table, each marked")
+    _results_arguments(lb)
     lb.set_defaults(fn=cmd_leaderboard)
 
     rep = sub.add_parser("report", help="a static results site: leaderboard, runs, routes, comparisons")
-    rep.add_argument("results", nargs="+", help="results.json files or folders holding them")
     rep.add_argument("--out", required=True, help="folder to write the site into (index.html)")
     rep.add_argument("--serve", type=int, metavar="PORT", help="then serve it on localhost:PORT")
-    rep.add_argument("--n-routes", type=int, help="suite size for files that do not say it")
-    rep.add_argument("--comfort", choices=("b2d", "physical"), default="b2d")
-    rep.add_argument("--mixed-versions", action="store_true",
-                     help="allow rows of different world versions in one table, each marked")
+    _results_arguments(rep)
     rep.set_defaults(fn=cmd_report)
 
     c = sub.add_parser("check", help="regression check of DS and ability scores against a baseline")
