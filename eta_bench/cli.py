@@ -175,7 +175,7 @@ def _check_same(path: str, other: str) -> int:
     def load(p):
         if not os.path.exists(p):
             raise UsageError(f"results not found: {p}")
-        return load_results(os.path.join(p, "results.json") if os.path.isdir(p) else p)
+        return load_results(p)  # a run folder reads as all its seeds
 
     n, differ = driving_differences(load(path), load(other))
     if n == 0:

@@ -19,7 +19,7 @@ from eta_bench.metrics.suite import (
     suite_scores,
 )
 from eta_bench.results import (METRIC_INFO_NAME, ResultsError, load_results,
-                               record_world_version)
+                               record_world_version, seed_files)
 
 B2D_SUITE = "bench2drive220"  # suite name given to Bench2Drive's own result files
 # File names that say nothing about the agent: such a file is named after its folder.
@@ -46,12 +46,14 @@ class RunGroup:
 
 
 def _expand(paths) -> list[tuple[Path, bool]]:
-    """Files to read, each with whether it was named explicitly (a folder gives its *.json)."""
+    """Files to read, each with whether it was named explicitly (a folder gives its
+    seed_<k>/results.json and its *.json)."""
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
     out = []
     for p in map(Path, paths):
-        if p.is_dir():
+        if p.is_dir():  # a run folder: its seeds' files, and *.json beside them (one-file runs)
+            out += [(f, False) for f in seed_files(p)]
             out += [(f, False) for f in sorted(p.glob("*.json"))]
         else:
             out.append((p, True))

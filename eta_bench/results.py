@@ -369,7 +369,11 @@ def validate_results(data, path: str | os.PathLike = "<results>") -> dict:
 
 
 def load_results(path: str | os.PathLike) -> dict:
-    """Read and validate a results file; ResultsError (one line, naming it) if it is not one."""
+    """Read and validate a results file; ResultsError (one line, naming it) if it is not one.
+
+    A run folder reads as one document: the records of all its seeds (load_run)."""
+    if Path(path).is_dir():
+        return load_run(path)
     try:
         with open(path, encoding="utf-8") as f:
             data = json.load(f)
@@ -468,3 +472,151 @@ class ResultsFile:
 
     def write(self) -> Path:
         return write_results(self.path, self.data)
+
+
+# --- a run folder: one CARLA results file per seed, our summary beside them -----------------------
+#
+#   <out>/seed_<k>/results.json                   a whole Bench2Drive-style run of seed k
+#   <out>/seed_<k>/<save_name>/metric_info.json   its per-tick comfort logs
+#   <out>/summary.json                            the seeds together (our multi-seed summary)
+#
+# Bench2Drive's merge tool reads every *.json of the folder it is given as records of one run, one
+# record per route; so each seed's folder holds that seed's file only. Runs written before this
+# layout have one <out>/results.json holding every seed: they are still read (load_run, the
+# leaderboard), not resumed.
+
+SUMMARY_NAME = "summary.json"
+SEED_PREFIX = "seed_"
+
+
+def seed_dir(out: str | os.PathLike, seed_index: int) -> Path:
+    return Path(out) / f"{SEED_PREFIX}{int(seed_index)}"
+
+
+def seed_files(out: str | os.PathLike) -> list[Path]:
+    """<out>/seed_<k>/results.json of a run folder, in seed order (k as a number)."""
+    found = []
+    for d in Path(out).glob(f"{SEED_PREFIX}*"):
+        k = d.name[len(SEED_PREFIX):]
+        if k.isdigit() and (d / "results.json").is_file():
+            found.append((int(k), d / "results.json"))
+    return [p for _, p in sorted(found)]
+
+
+def load_run(out: str | os.PathLike) -> dict:
+    """A run folder as one results document: the records of every seed file, in seed order, with
+    the run's description (n_seeds: the seeds found). A folder of the one-file layout gives its
+    results.json. ResultsError where the folder holds neither."""
+    out = Path(out)
+    files = seed_files(out)
+    if not files:
+        one = out / "results.json"
+        if one.is_file():
+            return load_results(one)
+        _fail(out, "no results here (neither seed_<k>/results.json nor results.json)")
+    docs = [load_results(f) for f in files]
+    meta = dict(docs[0].get("eta_bench") or {})
+    meta["n_seeds"] = len(docs)
+    meta.pop("seed_index", None)
+    records = [r for d in docs for r in d["_checkpoint"]["records"]]
+    data = {**docs[0], "eta_bench": meta,
+            "_checkpoint": {**docs[0]["_checkpoint"], "records": records}}
+    return refresh(data)
+
+
+def run_summary(files: Sequence["ResultsFile"], meta: Mapping) -> dict:
+    """Our multi-seed summary of a run: per seed its file, progress, DS and SR as Bench2Drive's
+    merge tool computes them from that file (sum / route count), and their mean and std."""
+    from eta_bench.metrics.route import is_success
+
+    n = int(meta.get("n_routes") or 0)
+    seeds = []
+    for rf in files:
+        recs = rf.records
+        k = int((rf.data.get("eta_bench") or {}).get("seed_index", len(seeds)))
+        total = max(n, len(recs), 1)
+        seeds.append({
+            "seed_index": k,
+            "results": f"{SEED_PREFIX}{k}/results.json",
+            "progress": rf.data["_checkpoint"]["progress"],
+            "entry_status": rf.data["entry_status"],
+            "driving_score": sum(r["scores"]["score_composed"] for r in recs) / total,
+            "success_rate": 100.0 * sum(bool(is_success(r)) for r in recs) / total,
+        })
+
+    def spread(key):
+        v = np.array([s[key] for s in seeds], float)
+        return {"mean": float(v.mean()) if v.size else None,
+                "std": float(v.std(ddof=1)) if v.size > 1 else None}
+
+    return {"eta_bench": {**dict(meta), "n_seeds": len(seeds), "layout": "seed folders",
+                          "seeds": seeds, "driving_score": spread("driving_score"),
+                          "success_rate": spread("success_rate")}}
+
+
+class RunResults:
+    """The results of a run folder: one ResultsFile per seed, and the summary, rewritten after
+    every route (each file atomically)."""
+
+    def __init__(self, out: str | os.PathLike, files: list[ResultsFile], meta: Mapping):
+        self.out, self.files, self.meta = Path(out), files, dict(meta)
+
+    @staticmethod
+    def exists(out: str | os.PathLike) -> Path | None:
+        """The file that says a run is in the folder (its summary, a seed's file, or a one-file
+        run's results.json), or None."""
+        out = Path(out)
+        for p in (out / SUMMARY_NAME, *seed_files(out), out / "results.json"):
+            if p.exists():
+                return p
+        return None
+
+    @classmethod
+    def open(cls, out: str | os.PathLike, *, suite: str, n_routes: int, n_seeds: int = 1,
+             agent: str | None = None, config: Mapping | None = None,
+             sensors: Sequence[str] = (), comfort_mode: str = "b2d",
+             extra: Mapping | None = None) -> "RunResults":
+        """Resume the run folder's seed files (same suite, agent and config), else start them;
+        `extra` goes into every file's run description (e.g. latency_mode, batch)."""
+        out = Path(out)
+        one = out / "results.json"
+        if one.exists() and not seed_files(out):
+            load_results(one)  # a corrupt file is reported as such
+            _fail(one, "is a run of the one-file layout (all seeds in one file), which is read "
+                       "but not resumed; use another --out")
+        files = []
+        for k in range(n_seeds):
+            rf = ResultsFile.open(seed_dir(out, k) / "results.json", suite=suite, n_routes=n_routes,
+                                  n_seeds=1, agent=agent, config=config, sensors=sensors,
+                                  comfort_mode=comfort_mode)
+            rf.data["eta_bench"].update({"seed_index": k, **dict(extra or {})})
+            rf.write()
+            files.append(rf)
+        meta = {k: v for k, v in files[0].data["eta_bench"].items() if k != "seed_index"}
+        self = cls(out, files, meta)
+        self.write_summary()
+        return self
+
+    @property
+    def records(self) -> list[dict]:
+        return [r for rf in self.files for r in rf.records]
+
+    def done_keys(self) -> set[tuple[str, int]]:
+        return set().union(*(rf.done_keys() for rf in self.files))
+
+    def add(self, log: EpisodeLog, seed_index: int = 0) -> dict:
+        """Score one run into its seed's file (and metric_info.json beside it), then the summary."""
+        record = self.files[seed_index].add(log, seed_index=seed_index)
+        self.write_summary()
+        return record
+
+    def write(self) -> None:
+        for rf in self.files:
+            rf.write()
+        self.write_summary()
+
+    def write_summary(self) -> Path:
+        return atomic_write_json(self.out / SUMMARY_NAME, run_summary(self.files, self.meta))
+
+    def as_document(self) -> dict:
+        return load_run(self.out)

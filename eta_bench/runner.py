@@ -432,38 +432,30 @@ def load_log(path: str | Path) -> EpisodeLog:
 
 def run(cfg: RunConfig) -> RunSummary:
     """Run a suite with an agent; results are written route by route (atomically)."""
-    from eta_bench.agents.base import AgentError, load_agent
-    from eta_bench.results import ResultsError, ResultsFile
+    from eta_bench.agents.base import load_agent
+    from eta_bench.results import RunResults, seed_files
     from eta_bench.scenarios.suites import load_suite
 
     suite = load_suite(cfg.suite)
     if cfg.routes:
         suite = suite.select(list(cfg.routes))
-    try:
-        probe = load_agent(cfg.agent)  # fail early, in this process, on a bad agent
-    except AgentError:
-        raise
+    probe = load_agent(cfg.agent)  # fail early, in this process, on a bad agent
     agent_name = probe.name
     sensors = list(getattr(probe, "sensors", ()))
     _close(probe)
     out = Path(cfg.out)
-    results_path = out / "results.json"
-    if results_path.exists() and not cfg.resume:
-        raise RunError(f"{results_path} exists: pass --resume to continue that run, or choose another --out")
+    if RunResults.exists(out) and not cfg.resume:
+        raise RunError(f"{RunResults.exists(out)} exists: pass --resume to continue that run, "
+                       "or choose another --out")
     resolved = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
     resolved["agent_name"] = agent_name
-    if results_path.exists():
-        from eta_bench.results import load_results
-
-        had = int((load_results(results_path).get("eta_bench") or {}).get("n_seeds") or 1)
-        if had > cfg.seeds:  # more seeds may be added to a run on resume, none taken away
-            raise RunError(f"{results_path} holds {had} seeds per route: resume it with --seeds >= {had}")
-    try:
-        rf = ResultsFile.open(results_path, suite=suite.name, n_routes=len(suite), n_seeds=cfg.seeds,
-                              agent=agent_name, config=_run_identity(resolved), sensors=sensors,
-                              comfort_mode=cfg.comfort_mode)
-    except ResultsError:
-        raise
+    had = len(seed_files(out))
+    if had > cfg.seeds:  # more seeds may be added to a run on resume, none taken away
+        raise RunError(f"{out} holds {had} seeds per route: resume it with --seeds >= {had}")
+    rf = RunResults.open(out, suite=suite.name, n_routes=len(suite), n_seeds=cfg.seeds,
+                         agent=agent_name, config=_run_identity(resolved), sensors=sensors,
+                         comfort_mode=cfg.comfort_mode,
+                         extra={"latency_mode": cfg.latency})
     (out / "config.json").write_text(json.dumps(resolved, indent=2))
     done = rf.done_keys()
     tasks = []
@@ -484,7 +476,8 @@ def run(cfg: RunConfig) -> RunSummary:
         sim_s += log.duration_game
         bar.update(rf)
     bar.close()
-    rf.data = _sorted(rf.data, suite, cfg.seeds)
+    for f in rf.files:
+        f.data = _sorted(f.data, suite, cfg.seeds)
     rf.write()
     from eta_bench.metrics.route import is_success
 
@@ -492,7 +485,7 @@ def run(cfg: RunConfig) -> RunSummary:
     # Over all routes x seeds, missing records counting 0 (the leaderboard gives per-seed stds).
     ds = sum(r["scores"]["score_composed"] for r in rf.records) / max(total, 1)
     sr = 100.0 * sum(bool(is_success(r)) for r in rf.records) / max(total, 1)
-    return RunSummary(out=str(out), results=str(results_path), done=len(rf.records), total=total,
+    return RunSummary(out=str(out), results=str(out), done=len(rf.records), total=total,
                       skipped=skipped, driving_score=float(ds), success_rate=float(sr),
                       wall_s=time.perf_counter() - t0, sim_s=sim_s, records=rf.records)
 

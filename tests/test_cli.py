@@ -77,9 +77,9 @@ def test_check_against_own_baseline_passes(smoke_run, tmp_path):
 
 
 def test_check_same_as_compares_the_driving_of_two_runs(smoke_run, tmp_path):
-    res = cli("check", "--results", smoke_run, "--same-as", smoke_run / "results.json")
+    res = cli("check", "--results", smoke_run, "--same-as", smoke_run / "seed_0" / "results.json")
     assert res.returncode == 0 and "5 routes in both; driven differently: 0" in res.stdout
-    data = json.loads((smoke_run / "results.json").read_text())
+    data = json.loads((smoke_run / "seed_0" / "results.json").read_text())
     rec = data["_checkpoint"]["records"][1]
     # A status this record does not have (on world v2 cruise is blocked on smoke 0046).
     other = ("Completed", "Failed - Agent got blocked")
@@ -168,7 +168,7 @@ def test_bench2drive_merge_rules_give_the_leaderboard_numbers(smoke_run):
     from eta_bench.leaderboard import b2d_merge_scores, load_rows
     from eta_bench.results import load_results
 
-    data = load_results(smoke_run / "results.json")
+    data = load_results(smoke_run / "seed_0" / "results.json")
     merged = b2d_merge_scores(data, n_routes=5)
     # The merge tool by hand: sum of score_composed over the route count; success as defined.
     recs = data["_checkpoint"]["records"]

@@ -16,7 +16,7 @@ def test_async_runs_with_the_committed_checkpoint(tmp_path):
                           "smoke", "--routes", "0046", "--out", str(tmp_path / "a"), "--quiet"],
                          cwd=ROOT, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
-    rec = json.loads((tmp_path / "a" / "results.json").read_text())["_checkpoint"]["records"][0]
+    rec = json.loads((tmp_path / "a" / "seed_0" / "results.json").read_text())["_checkpoint"]["records"][0]
     assert rec["eta_bench"]["agent"] == "async"
     assert rec["status"] != "Failed - Agent couldn't be set up", rec["eta_bench"]["detail"]
     assert rec["status"] != "Failed - Agent crashed", rec["eta_bench"]["detail"]

@@ -187,3 +187,147 @@ def test_driving_differences_ignore_timings_and_catch_driving():
     assert n == 2  # route 9 is in one file only
     assert differ == [R.make_record(crashed)["save_name"]]
     assert R.driving_differences(a, a) == (2, [])
+
+
+# --- the run folder: one CARLA results file per seed ------------------------------------------------
+
+def _seed_run(out, n_seeds=2):
+    """Three routes x n_seeds: seed 1 collides on route 2, route 3 is blocked in every seed."""
+    rr = R.RunResults.open(out, suite="dev", n_routes=3, n_seeds=n_seeds, agent="expert",
+                           extra={"latency_mode": "off"})
+    for k in range(n_seeds):
+        hit = (Event(50, EventKind.COLLISION_VEHICLE, 25.0, 0.0),) if k == 1 else ()
+        rr.add(make_log("1", seed=100 + k), seed_index=k)
+        rr.add(make_log("2", seed=200 + k, events=hit, stype="HardBreakRoute"), seed_index=k)
+        rr.add(make_log("3", seed=300 + k, n=100, termination=Termination.BLOCKED,
+                        stype="ParkingExit"), seed_index=k)
+    return rr
+
+
+def _merge_route_json(folder, n_routes):
+    """Bench2Drive's tools/merge_route_json.py, its way: every *.json of the folder (but
+    merged.json) holds records of one run, each counted as one route of n_routes."""
+    records = []
+    for f in sorted(folder.glob("*.json")):
+        if f.name != "merged.json":
+            records += json.loads(f.read_text())["_checkpoint"]["records"]
+    ok = [r["status"] in ("Completed", "Perfect") and all(
+        not v for k, v in r["infractions"].items() if k != "min_speed_infractions") for r in records]
+    return {"driving score": sum(r["scores"]["score_composed"] for r in records) / n_routes,
+            "success rate": sum(ok) / n_routes, "eval num": len(records)}
+
+
+def test_each_seed_is_a_whole_carla_run_and_the_summary_sits_beside(tmp_path):
+    _seed_run(tmp_path / "run")
+    files = R.seed_files(tmp_path / "run")
+    assert [f.parent.name for f in files] == ["seed_0", "seed_1"]
+    for k, f in enumerate(files):
+        data = json.loads(f.read_text())
+        recs = data["_checkpoint"]["records"]
+        assert [r["route_id"] for r in recs] == [f"RouteScenario_{i}_rep{k}" for i in "123"]
+        assert [r["index"] for r in recs] == [0, 1, 2]
+        assert data["_checkpoint"]["progress"] == [3, 3]
+        assert data["entry_status"] == "Finished" and data["eligible"] is True
+        gr = data["_checkpoint"]["global_record"]
+        ds = [r["scores"]["score_composed"] for r in recs]
+        assert gr["scores_mean"]["score_composed"] == pytest.approx(sum(ds) / 3, abs=1e-3)
+        assert data["eta_bench"]["seed_index"] == k and data["eta_bench"]["n_seeds"] == 1
+        assert data["eta_bench"]["latency_mode"] == "off"
+        for r in recs:  # each seed's comfort logs in its own folder, where Bench2Drive looks
+            assert (f.parent / r["save_name"] / R.METRIC_INFO_NAME).is_file()
+        assert [p.name for p in f.parent.glob("*.json")] == ["results.json"]
+    summary = json.loads((tmp_path / "run" / R.SUMMARY_NAME).read_text())
+    assert "_checkpoint" not in summary  # not a results file: the leaderboard skips it
+    meta = summary["eta_bench"]
+    assert meta["n_seeds"] == 2 and [s["results"] for s in meta["seeds"]] == \
+        ["seed_0/results.json", "seed_1/results.json"]
+    seed_ds = [s["driving_score"] for s in meta["seeds"]]
+    assert seed_ds[0] > seed_ds[1]  # the collision of seed 1
+    assert meta["driving_score"]["mean"] == pytest.approx(np.mean(seed_ds))
+    assert meta["driving_score"]["std"] == pytest.approx(np.std(seed_ds, ddof=1))
+
+
+def test_bench2drive_merge_of_one_seed_folder_gives_that_seeds_ds_and_sr(tmp_path):
+    from eta_bench import leaderboard as L
+
+    run = tmp_path / "run"
+    _seed_run(run)
+    (group,) = L.load_groups([run])
+    ours = list(L.group_scores(group).values())  # per seed, in seed order
+    assert len(ours) == 2
+    for k, score in enumerate(ours):
+        merged = _merge_route_json(run / f"seed_{k}", n_routes=3)
+        assert merged["eval num"] == 3
+        assert merged["driving score"] == pytest.approx(score.driving_score)
+        assert 100.0 * merged["success rate"] == pytest.approx(score.success_rate)
+    assert ours[0].driving_score != ours[1].driving_score
+    # The one-file layout of the same run, given to the merge tool, counts 6 records as routes.
+    one = tmp_path / "one"
+    one.mkdir()
+    (one / "results.json").write_text(json.dumps(R.load_run(run)))
+    wrong = _merge_route_json(one, n_routes=3)
+    assert wrong["eval num"] == 6
+    assert wrong["driving score"] == pytest.approx(ours[0].driving_score + ours[1].driving_score)
+
+
+def test_a_seed_folder_read_as_bench2drive_output_gives_that_seeds_row(tmp_path):
+    """Records only (no eta_bench blocks), efficiency from the min-speed strings, comfort from
+    metric_info.json beside the file: what Bench2Drive's efficiency/smoothness tool reads."""
+    from eta_bench import leaderboard as L
+
+    run = tmp_path / "run"
+    _seed_run(run)
+    ours = {}
+    (row,) = L.load_rows([run])
+    for k in range(2):
+        seed = run / f"seed_{k}"
+        (mine,) = L.load_rows([seed / "results.json"])
+        data = json.loads((seed / "results.json").read_text())
+        data.pop("eta_bench")
+        for r in data["_checkpoint"]["records"]:
+            r.pop("eta_bench")
+        (seed / "b2d.json").write_text(json.dumps(data))
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            (theirs,) = L.load_rows([seed / "b2d.json"], n_routes=3)
+        assert theirs["source"] == "bench2drive" and mine["seeds"] == 1
+        for key in ("driving_score", "success_rate", "efficiency", "comfort"):
+            assert theirs[key] == pytest.approx(mine[key]), key
+        ours[k] = mine
+    assert row["seeds"] == 2
+    assert row["driving_score"] == pytest.approx(np.mean([ours[k]["driving_score"] for k in ours]))
+
+
+def test_a_run_folder_reads_as_one_document_in_either_layout(tmp_path):
+    run = tmp_path / "run"
+    rr = _seed_run(run)
+    doc = R.load_results(run)
+    assert len(doc["_checkpoint"]["records"]) == 6 and doc["eta_bench"]["n_seeds"] == 2
+    one = tmp_path / "one"
+    one.mkdir()
+    (one / "results.json").write_text(json.dumps(doc))
+    assert R.driving_differences(R.load_results(one), R.load_results(run)) == (6, [])
+    assert R.done_keys(doc) == rr.done_keys()
+    with pytest.raises(R.ResultsError, match="no results here"):
+        R.load_results(tmp_path)
+
+
+def test_resume_of_a_run_folder_keeps_its_records_and_grows_seeds(tmp_path):
+    run = tmp_path / "run"
+    before = _seed_run(run).done_keys()
+    again = R.RunResults.open(run, suite="dev", n_routes=3, n_seeds=3, agent="expert")
+    assert again.done_keys() == before and len(again.files) == 3
+    assert R.seed_files(run)[2].parent.name == "seed_2"
+    assert json.loads((run / R.SUMMARY_NAME).read_text())["eta_bench"]["n_seeds"] == 3
+    with pytest.raises(R.ResultsError, match="another agent"):
+        R.RunResults.open(run, suite="dev", n_routes=3, n_seeds=2, agent="cruise")
+
+
+def test_a_one_file_run_is_read_but_not_resumed(tmp_path):
+    one = tmp_path / "one"
+    one.mkdir()
+    (one / "results.json").write_text(json.dumps(R.load_run(_seed_run(tmp_path / "run").out)))
+    with pytest.raises(R.ResultsError, match="one-file layout"):
+        R.RunResults.open(one, suite="dev", n_routes=3, n_seeds=2, agent="expert")

@@ -136,7 +136,7 @@ def test_sigkill_then_resume_drives_only_the_unfinished_routes(tmp_path):
             "--workers", "2", "--quiet"]
     ref = _cli(*base, "--out", str(tmp_path / "ref"), env={**os.environ, "ETA_TEST_RESETS": str(tmp_path / "ref.txt")})
     assert ref.returncode == 0, ref.stderr
-    reference = _records_by_key(tmp_path / "ref" / "results.json")
+    reference = _records_by_key(tmp_path / "ref")
     assert len(reference) == len(KILL_ROUTES)
 
     out, killed_log = tmp_path / "killed", tmp_path / "killed.txt"
@@ -145,12 +145,12 @@ def test_sigkill_then_resume_drives_only_the_unfinished_routes(tmp_path):
                          start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                          env={**os.environ, "ETA_TEST_RESETS": str(killed_log), "ETA_TEST_HOLD": "1"})
     try:
-        _wait_for(lambda: _n_records(out / "results.json") == 2 and len(_resets(killed_log)) == 4,
+        _wait_for(lambda: _n_records(out) == 2 and len(_resets(killed_log)) == 4,
                   "2 records and 4 resets", p)
     finally:
         os.killpg(p.pid, signal.SIGKILL)  # the runner and its workers, at once
         p.wait()
-    partial = load_results(out / "results.json")  # whole and valid after the kill
+    partial = load_results(out)  # whole and valid after the kill
     finished = {r["route_id"].split("_")[1] for r in partial["_checkpoint"]["records"]}
     assert len(finished) == 2 and partial["_checkpoint"]["progress"] == [2, len(KILL_ROUTES)]
 
@@ -160,7 +160,7 @@ def test_sigkill_then_resume_drives_only_the_unfinished_routes(tmp_path):
     again = _resets(resumed_log)
     # Finished routes are not driven again; each unfinished one exactly once.
     assert sorted(again) == sorted(set(KILL_ROUTES) - finished)
-    got = _records_by_key(out / "results.json")
+    got = _records_by_key(out)
     assert got.keys() == reference.keys()
     for k in got:
         assert _scores(got[k]) == _scores(reference[k])
@@ -175,13 +175,13 @@ def test_resume_with_more_seeds_adds_the_missing_ones_only(tmp_path):
     base = ("run", "--agent", COUNTING_AGENT, "--suite", "smoke", "--routes", "0046", "--quiet", "--out", out)
     one = _cli(*base, env=env)
     assert one.returncode == 0, one.stderr
-    first = _records_by_key(tmp_path / "r" / "results.json")
+    first = _records_by_key(tmp_path / "r")
     assert _resets(counts) == ["0046"]
     more = _cli(*base, "--seeds", "3", "--resume", env=env)
     assert more.returncode == 0, more.stderr
     assert _resets(counts) == ["0046"] * 3  # seeds 1 and 2 only, not seed 0 again
-    data = load_results(tmp_path / "r" / "results.json")
-    got = _records_by_key(tmp_path / "r" / "results.json")
+    data = load_results(tmp_path / "r")
+    got = _records_by_key(tmp_path / "r")
     assert len(got) == 3 and data["eta_bench"]["n_seeds"] == 3
     assert all(_scores(got[k]) == _scores(v) for k, v in first.items())  # rep 0 kept as it was
     fewer = _cli(*base, "--seeds", "2", "--resume", env=env)
@@ -248,7 +248,8 @@ def test_existing_results_are_not_overwritten_without_resume(tmp_path):
     cfg = RunConfig(agent="cruise", suite="smoke", routes=("0146",), out=str(tmp_path / "x"),
                     progress=False)
     run(cfg)
-    before = (tmp_path / "x" / "results.json").read_bytes()
+    before = (tmp_path / "x" / "seed_0" / "results.json").read_bytes()
     with pytest.raises(RunError, match="exists: pass --resume"):
         run(cfg)
-    assert (tmp_path / "x" / "results.json").read_bytes() == before
+    assert (tmp_path / "x" / "seed_0" / "results.json").read_bytes() == before
+

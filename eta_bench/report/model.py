@@ -12,7 +12,7 @@ from eta_bench.leaderboard import RunGroup, load_groups, load_rows
 from eta_bench.metrics import tables as T
 from eta_bench.metrics.route import is_success
 from eta_bench.metrics.suite import record_route, record_scenario_type
-from eta_bench.results import METRIC_INFO_NAME, ResultsError, record_world_version
+from eta_bench.results import METRIC_INFO_NAME, SEED_PREFIX, ResultsError, record_world_version
 
 _AT = re.compile(r"at \(x=(-?[\d.]+), y=(-?[\d.]+)")
 _HIT = re.compile(r"type=(\S+) and id=(\S+)")
@@ -89,7 +89,10 @@ class Route:
         return self.results_dir / str(self.record.get("save_name")) / METRIC_INFO_NAME
 
     def video_path(self) -> Path:
-        return self.results_dir / "videos" / f"{self.route}_rep{self.seed_index}.mp4"
+        name = f"{self.route}_rep{self.seed_index}.mp4"
+        if self.results_dir.name.startswith(SEED_PREFIX):  # a seed's folder: videos are the run's
+            return self.results_dir.parent / "videos" / name
+        return self.results_dir / "videos" / name
 
     def trajectory(self):
         """(x, y) arrays [m] from the route's metric_info.json, or None where none was written."""

@@ -162,3 +162,29 @@ def test_seeds_in_separate_files_get_their_own_route_pages(tmp_path):
     site = build_site([str(a), str(b)], tmp_path / "site")
     assert all((site / r.page).is_file() for r in run.routes)
     assert (site / "run0" / "index.html").read_text(encoding="utf-8").count('<tr class="row"') == 6
+
+
+def test_a_run_folder_of_seed_files_makes_one_run_with_every_seed(tmp_path):
+    """The per-seed layout: one row, each seed's routes, trajectories from each seed's folder."""
+    from eta_bench.record import TRACE_FIELDS, EpisodeLog, Termination
+    from eta_bench.report.site import build_site
+    from eta_bench.results import RunResults
+
+    rr = RunResults.open(tmp_path / "run", suite="dev", n_routes=2, n_seeds=2, agent="cruise")
+    for k in range(2):
+        for rid in ("1", "2"):
+            tr = {f: np.zeros(60) for f in TRACE_FIELDS}
+            tr["progress"] = tr["x"] = np.linspace(0.5, 30.0, 60) * (1 + k)
+            tr["speed"][:] = tr["traffic_speed"][:] = 10.0
+            rr.add(EpisodeLog(route_id=rid, scenario_type="Accident", scenario_index=0, town="urban",
+                              weather=0, seed=10 * k + int(rid), agent="cruise", route_length=60.0,
+                              termination=Termination.BLOCKED, trace=tr, events=()), seed_index=k)
+    (run,) = load_runs([str(tmp_path / "run")])
+    assert run.row["seeds"] == 2 and len(run.routes) == 4
+    for r in run.routes:
+        x, _ = r.trajectory()  # read from seed_<k>/<save_name>/metric_info.json
+        assert r.metric_info_path().parent.parent.name == f"seed_{r.seed_index}"
+        assert x[-1] == pytest.approx(30.0 * (1 + r.seed_index))
+        assert r.video_path() == tmp_path / "run" / "videos" / f"{r.route}_rep{r.seed_index}.mp4"
+    site = build_site([str(tmp_path / "run")], tmp_path / "site")
+    assert len(list((site / "run0").glob("route_*.html"))) == 4
