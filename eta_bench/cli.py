@@ -95,7 +95,7 @@ def cmd_run(a) -> int:
     cfg = RunConfig(agent=a.agent, suite=a.suite, out=out, routes=routes, seeds=a.seeds,
                     workers=a.workers, resume=a.resume, video=a.video, backend=a.backend,
                     route_timeout=a.route_timeout, latency=a.latency, comfort_mode=a.comfort,
-                    progress=not a.quiet)
+                    progress=not a.quiet, batch=a.batch)
     s = run(cfg)
     print(f"{s.done}/{s.total} routes in {s.out}: DS {s.driving_score:.2f}, SR {s.success_rate:.1f} %, "
           f"wall {s.wall_s:.1f} s, {s.sim_s / max(s.wall_s, 1e-9):.1f} simulated s per wall s"
@@ -305,6 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--backend", choices=("local", "ray"), default="local")
     r.add_argument("--latency", default="off", help="off | measured | MS: controls take effect after it")
     r.add_argument("--route-timeout", type=float, default=600.0, help="wall-clock limit per route [s]")
+    r.add_argument("--batch", type=int, default=1,
+                   help="routes each worker drives in lockstep, one agent call per tick [default 1]")
     r.add_argument("--comfort", choices=("b2d", "physical"), default="b2d")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(fn=cmd_run)

@@ -221,6 +221,10 @@ def load_rows(paths, n_routes: int | None = None, comfort_mode: str = "b2d",
                 f"{g.n_routes} routes per seed; each counts as DS 0 and a failure",
                 stacklevel=2)
         modes = {s.latency_mode for s in scores.values() if s.latency_mode}
+        batched = any(((r.get("eta_bench") or {}).get("latency") or {}).get("timing") == "batched"
+                      for runs in g.seeds.values() for r in runs.values())
+        if batched:  # --batch > 1: a call's time served several routes, no agent's latency
+            modes = {f"{m}, batched" for m in modes or {"off"}}
         rows.append({
             "agent": f"{g.agent} [world {g.world_version}]"
                      if len(worlds) > 1 and g.world_version is not None else g.agent,

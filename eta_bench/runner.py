@@ -43,6 +43,7 @@ class RunConfig:
     latency: str = "off"  # off | measured | <milliseconds>
     comfort_mode: str = "b2d"  # b2d | physical, for the results' own comfort numbers
     progress: bool = True
+    batch: int = 1  # routes each worker drives in lockstep, one agent call per tick for all
 
     def __post_init__(self):
         if self.seeds < 1:
@@ -54,6 +55,11 @@ class RunConfig:
         if self.comfort_mode not in ("b2d", "physical"):
             raise RunError(f"comfort mode must be b2d or physical, got {self.comfort_mode!r}")
         parse_latency(self.latency)
+        if self.batch < 1:
+            raise RunError(f"--batch must be >= 1, got {self.batch}")
+        if self.batch > 1 and self.latency == "measured":
+            raise RunError("--latency measured needs --batch 1: a batched call serves several "
+                           "routes, its time is no agent's latency")
 
 
 def parse_latency(spec: str) -> float | str | None:
@@ -271,6 +277,299 @@ class _Video:
             os.replace(self.tmp, self.path)
 
 
+# --- lockstep batches ------------------------------------------------------------------------------
+
+class _Drive:
+    """One route in a batch slot: its env, latency delay, act() times and video."""
+
+    def __init__(self, task, route: RouteSpec, seed_index: int, slot: int, agent, video_path):
+        self.task, self.route, self.seed_index, self.slot, self.agent = task, route, seed_index, slot, agent
+        self.env, self.video, self.delay, self.times = None, None, ControlDelay(), []
+        self.video_path = video_path
+        self.log: EpisodeLog | None = None  # set when the route has ended
+
+    def end(self, term, detail: str, latency: str, batch_info: dict | None = None) -> None:
+        if self.video is not None:
+            self.video.close()
+            self.video = None
+        lat = _latency_figures(_SlotView(self.agent, self.slot), self.times, latency)
+        if batch_info:  # one call served the whole batch: its time is no agent's latency
+            lat.update(batch_info, batch_call_median_ms=lat.pop("act_median_ms"),
+                       batch_call_p95_ms=lat.pop("act_p95_ms"), median_ms=None, p95_ms=None,
+                       mean_ms=None)
+        self.log = self.env.episode_log(getattr(self.agent, "name", "agent"), term, detail,
+                                        {"latency": lat})
+
+
+class _SlotView:
+    """An agent seen as the agent of one slot: info() and predicted_path of that slot (an agent
+    with act_batch may give them per slot as info_slot(slot) and predicted_paths[slot])."""
+
+    def __init__(self, agent, slot: int):
+        self._agent, self._slot = agent, slot
+
+    def info(self) -> dict:
+        fn = getattr(self._agent, "info_slot", None)
+        if callable(fn):
+            return fn(self._slot)
+        fn = getattr(self._agent, "info", None)
+        return fn() if callable(fn) else {}
+
+    @property
+    def predicted_path(self):
+        paths = getattr(self._agent, "predicted_paths", None)
+        if isinstance(paths, dict):
+            return paths.get(self._slot)
+        return getattr(self._agent, "predicted_path", None)
+
+
+def has_act_batch(agent) -> bool:
+    return callable(getattr(agent, "act_batch", None))
+
+
+class Lockstep:
+    """Up to `batch` routes driven tick by tick together by one worker.
+
+    An agent with `act_batch(observations, slots) -> controls` (one row per observation; a row
+    may be an Exception, which crashes that slot's route only) is called once per tick for all
+    routes, after `reset_slot(slot, route)` at each route's start. Any other agent is called route
+    by route: each slot has its own instance (`make_agent()`), so per-route state never mixes.
+    A route that ends frees its slot; start() fills it with the next one.
+    """
+
+    def __init__(self, make_agent, batch: int, latency: str = "off", current=None):
+        self.make_agent, self.batch, self.latency = make_agent, int(batch), latency
+        first = make_agent()
+        self.batched = has_act_batch(first)
+        self.agents = [first] if self.batched else [first] + [None] * (self.batch - 1)
+        self.slots: list[_Drive | None] = [None] * self.batch
+        self.lat = parse_latency(latency)
+        self.current = current  # shared value: the task whose act() runs now (-2: a batched call)
+        self.sensors = tuple(getattr(first, "sensors", ()))
+        self.privileged = bool(getattr(first, "privileged", False))
+
+    @property
+    def free(self) -> int:
+        return sum(d is None for d in self.slots)
+
+    @property
+    def active(self) -> bool:
+        return any(d is not None for d in self.slots)
+
+    def agent_of(self, slot: int):
+        if self.batched:
+            return self.agents[0]
+        if self.agents[slot] is None:
+            self.agents[slot] = self.make_agent()
+        return self.agents[slot]
+
+    def start(self, task, route: RouteSpec, seed_index: int, video_path=None) -> EpisodeLog | None:
+        """Put a route into a free slot; its log right away where it could not start."""
+        from eta_bench.scenarios.gym import make_env
+
+        slot = self.slots.index(None)
+        agent = self.agent_of(slot)
+        d = _Drive(task, route, seed_index, slot, agent, video_path)
+        name = getattr(agent, "name", "agent")
+        try:
+            d.env = make_env(route)
+            d.env.reset(seed=env_seed(route, seed_index))
+        except Exception as exc:  # the scenario itself could not be built
+            return _failed_log(route, seed_index, name, Termination.SIMULATION_CRASHED,
+                               f"{type(exc).__name__}: {exc}")
+        try:
+            if self.batched:
+                fn = getattr(agent, "reset_slot", None)
+                if callable(fn):
+                    fn(slot, route)
+            elif callable(getattr(agent, "reset", None)):
+                agent.reset(route)
+        except Exception as exc:
+            return d.env.episode_log(name, Termination.AGENT_SETUP_FAILED, _one_line(exc))
+        if video_path:
+            d.video = _Video(video_path, d.env)
+        self.slots[slot] = d
+        return None
+
+    def step(self) -> list[_Drive]:
+        """One tick of every route in the batch; returns the routes that ended (slots freed)."""
+        live = [d for d in self.slots if d is not None]
+        obs, ok = [], []
+        for d in live:
+            try:
+                obs.append(d.env.observation(self.sensors, self.privileged))
+                ok.append(d)
+            except Exception as exc:
+                d.end(Termination.SIMULATION_CRASHED, _one_line(exc), self.latency)
+        controls: list = []
+        if self.batched and ok:
+            self._mark(-2)
+            t0 = time.perf_counter()
+            try:
+                out = self.agents[0].act_batch(obs, [d.slot for d in ok])
+                controls = list(out) if len(out) == len(ok) else [ValueError(
+                    f"act_batch returned {len(out)} controls for {len(ok)} observations")] * len(ok)
+            except Exception as exc:  # the batch call itself failed: no slot can be told apart
+                controls = [exc] * len(ok)
+            ms = 1000.0 * (time.perf_counter() - t0)
+            for d in ok:
+                d.times.append(ms)
+        else:
+            for d in ok:
+                self._mark(d.task)
+                t0 = time.perf_counter()
+                try:
+                    controls.append(d.agent.act(obs[len(controls)]))
+                except Exception as exc:
+                    controls.append(exc)
+                d.times.append(1000.0 * (time.perf_counter() - t0))
+        self._mark(-1)
+        info = {"timing": "batched", "batch": self.batch} if self.batched and self.batch > 1 else None
+        for d, o, c in zip(ok, obs, controls):
+            try:
+                if isinstance(c, BaseException):
+                    raise c
+                ctrl = _check_control(c)
+            except Exception as exc:
+                d.end(Termination.AGENT_CRASHED, _one_line(exc), self.latency, info)
+                continue
+            try:
+                if self.lat is not None:
+                    ms = _critical_ms(d.agent, d.times[-1]) if self.lat == "measured" else self.lat
+                    ctrl = d.delay.push(o.time, ms, ctrl)
+                d.env.tick(ctrl)
+                if d.video is not None:
+                    d.video.frame(_SlotView(d.agent, d.slot))
+            except Exception as exc:
+                d.end(Termination.SIMULATION_CRASHED, _one_line(exc), self.latency, info)
+                continue
+            if d.env.termination is not None:
+                d.end(None, "", self.latency, info)
+        ended = [d for d in live if d.log is not None]
+        for d in ended:
+            self.slots[d.slot] = None
+        return ended
+
+    def _mark(self, task) -> None:
+        if self.current is not None:
+            self.current.value = task if isinstance(task, int) else -1
+
+    def close(self) -> None:
+        for a in self.agents:
+            if a is not None:
+                _close(a)
+
+
+def drive_batched(lock: "Lockstep", tasks):
+    """Drive tasks [(key, route, seed index, video path)] through a Lockstep, its slots refilled
+    as routes end; yields (key, EpisodeLog) in the order the routes end."""
+    todo = collections.deque(tasks)
+    while todo or lock.active:
+        while todo and lock.free:
+            key, route, k, video = todo.popleft()
+            log = lock.start(key, route, k, video)
+            if log is not None:
+                yield key, log
+        for d in lock.step():
+            yield d.task, d.log
+
+
+def _batch_worker_main(conn, agent_spec: str, latency: str, batch: int, current) -> None:
+    """A batched worker: up to `batch` routes at a time, in lockstep; sends (task id, log dict)
+    as each ends. Messages in: (task id, route dict, seed index, video path), or None to stop."""
+    pool.worker_setup()
+    from eta_bench.agents.base import load_agent
+
+    try:
+        lock, err = Lockstep(lambda: load_agent(agent_spec), batch, latency, current), None
+    except Exception as exc:
+        lock, err = None, _one_line(exc)
+    while True:
+        while lock is None or not lock.active or conn.poll(0):
+            msg = conn.recv()
+            if msg is None:
+                if lock is not None:
+                    lock.close()
+                return
+            task, route_d, k, video = msg
+            route = RouteSpec(**route_d)
+            if lock is None:
+                log = _failed_log(route, k, agent_spec, Termination.AGENT_SETUP_FAILED, err)
+            else:
+                log = lock.start(task, route, k, video)
+            if log is not None:
+                conn.send((task, log.to_dict()))
+            if lock is not None and not lock.free:
+                break
+        for d in lock.step():
+            conn.send((d.task, d.log.to_dict()))
+
+
+def iter_local_batched(tasks: list[tuple[RouteSpec, int, str | None]], cfg: RunConfig, agent_name: str):
+    """Run tasks in cfg.workers worker processes of cfg.batch lockstep slots each; yields (route,
+    seed_index, EpisodeLog) as routes end. A worker that dies or passes the wall-clock limit on a
+    route is replaced: the route whose act() it was in fails (all its routes where it was in a
+    batched call or in the simulator), the others of its batch are driven again from the start."""
+    ctx = pool.context()
+    jobs = {i: t for i, t in enumerate(tasks)}
+    queue = collections.deque(jobs)
+
+    def start():
+        current = ctx.Value("q", -1, lock=False)
+        w = pool.start_worker(ctx, _batch_worker_main, (cfg.agent, cfg.latency, cfg.batch, current))
+        w.task, w.current = {}, current  # task id -> time sent
+        return w
+
+    workers = [start() for _ in range(max(1, min(cfg.workers, len(queue))))]
+    try:
+        while queue or any(w.task for w in workers):
+            sent = True
+            while queue and sent:  # round robin, so that the workers share the routes
+                sent = False
+                for w in workers:
+                    if queue and len(w.task) < cfg.batch:
+                        i = queue.popleft()
+                        route, k, video = jobs[i]
+                        w.task[i] = time.monotonic()
+                        w.conn.send((i, route.to_dict(), k, video))
+                        sent = True
+            for n, w in enumerate(workers):
+                if not w.task:
+                    continue
+                try:
+                    got = w.conn.poll(0.01)
+                    reply = w.conn.recv() if got else None
+                    why = None
+                except (EOFError, OSError):
+                    got, reply, why = True, None, pool.DIED
+                if reply is not None:
+                    i, logd = reply
+                    w.task.pop(i, None)
+                    route, k, _ = jobs[i]
+                    yield route, k, EpisodeLog.from_dict(logd)
+                    continue
+                late = [i for i, t0 in w.task.items() if time.monotonic() - t0 > cfg.route_timeout]
+                if why is None and w.proc.is_alive() and not late:
+                    continue
+                why = why or (f"agent exceeded the per-route wall-clock limit of {cfg.route_timeout:.0f} s"
+                              if w.proc.is_alive() else pool.DIED)
+                if why == pool.DIED:
+                    why = "worker process died"
+                cur = int(w.current.value)
+                blamed = [cur] if cur in w.task else list(w.task)
+                pool.stop_worker(w, kill=True)
+                for i in w.task:
+                    if i not in blamed:
+                        queue.appendleft(i)  # driven again from its start in a fresh worker
+                workers[n] = start()
+                for i in blamed:
+                    route, k, _ = jobs[i]
+                    yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED, why)
+    finally:
+        for w in workers:
+            pool.stop_worker(w)
+
+
 # --- workers ------------------------------------------------------------------------------------
 
 def _worker_main(conn, agent_spec: str, latency: str) -> None:
@@ -336,7 +635,26 @@ class _RayWorker:
                                self.err).to_dict()
         return run_route(self.agent, route, seed_index, self.latency, video).to_dict()
 
+    def drive_many(self, tasks: list, batch: int) -> list[dict]:
+        """Routes [(route dict, seed index, video)] in lockstep batches of `batch` (the first
+        slot's agent is this actor's own); their logs in the order given."""
+        from eta_bench.agents.base import load_agent
+
+        if self.agent is None:
+            return [self.drive(*t) for t in tasks]
+        if getattr(self, "_lockstep", None) is None:
+            spare = [self.agent]
+            self._lockstep = Lockstep(lambda: spare.pop() if spare else load_agent(self.spec),
+                                      batch, self.latency)
+        logs = dict(drive_batched(self._lockstep, [(i, RouteSpec(**r), k, v)
+                                                    for i, (r, k, v) in enumerate(tasks)]))
+        return [logs[i].to_dict() for i in range(len(tasks))]
+
     def close(self) -> None:
+        lock = getattr(self, "_lockstep", None)
+        if lock is not None:
+            lock.close()  # its first agent is self.agent
+            self._lockstep, self.agent = None, None
         if self.agent is not None:
             _close(self.agent)
             self.agent = None
@@ -357,6 +675,9 @@ def iter_ray(tasks, cfg: RunConfig, agent_name: str):
     if not ray.is_initialized():
         ray.init(num_cpus=cfg.workers, include_dashboard=False, log_to_driver=False)
     actor_cls = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(_RayWorker)
+    if cfg.batch > 1:
+        yield from _iter_ray_batched(ray, actor_cls, tasks, cfg, agent_name)
+        return
     todo = collections.deque(tasks)
     free = [actor_cls.remote(cfg.agent, cfg.latency) for _ in range(max(1, min(cfg.workers, len(todo))))]
     running: dict = {}  # ref -> (actor, route, seed index, time sent)
@@ -389,6 +710,56 @@ def iter_ray(tasks, cfg: RunConfig, agent_name: str):
                     free.append(actor_cls.remote(cfg.agent, cfg.latency))
                     yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED,
                                                 "Ray task exceeded the wall-clock limit")
+    finally:
+        for actor in free:
+            try:
+                ray.get(actor.close.remote(), timeout=30)
+            except Exception:
+                pass
+        for actor in free + [v[0] for v in running.values()]:
+            ray.kill(actor)
+
+
+RAY_CHUNK_BATCHES = 2  # a Ray task of a batched run holds this many batches of routes
+
+
+def _iter_ray_batched(ray, actor_cls, tasks, cfg: RunConfig, agent_name: str):
+    """Batched runs on Ray: each actor task drives a chunk of routes in lockstep (slots refilled
+    within the chunk). An actor that dies or outlives the chunk's limit (route_timeout per batch
+    of the chunk) costs the chunk's routes; an agent that raises costs its route only."""
+    size = cfg.batch * RAY_CHUNK_BATCHES
+    chunks = collections.deque(tasks[i:i + size] for i in range(0, len(tasks), size))
+    free = [actor_cls.remote(cfg.agent, cfg.latency) for _ in range(max(1, min(cfg.workers, len(chunks))))]
+    running: dict = {}  # ref -> (actor, chunk, time sent, limit)
+    try:
+        while chunks or running:
+            while chunks and free:
+                actor, chunk = free.pop(), chunks.popleft()
+                msg = [(route.to_dict(), k, video) for route, k, video in chunk]
+                limit = cfg.route_timeout * -(-len(chunk) // cfg.batch) + RAY_START_S
+                running[actor.drive_many.remote(msg, cfg.batch)] = (actor, chunk, time.monotonic(), limit)
+            done, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
+            for ref in done:
+                actor, chunk, _, _ = running.pop(ref)
+                try:
+                    logs = [EpisodeLog.from_dict(d) for d in ray.get(ref)]
+                    free.append(actor)
+                except Exception as exc:  # the actor died with the chunk
+                    logs = [_failed_log(r, k, agent_name, Termination.AGENT_CRASHED, _one_line(exc))
+                            for r, k, _ in chunk]
+                    ray.kill(actor)
+                    free.append(actor_cls.remote(cfg.agent, cfg.latency))
+                for (route, k, _), log in zip(chunk, logs):
+                    yield route, k, log
+            now = time.monotonic()
+            for ref, (actor, chunk, sent, limit) in list(running.items()):
+                if now - sent > limit:
+                    del running[ref]
+                    ray.kill(actor)
+                    free.append(actor_cls.remote(cfg.agent, cfg.latency))
+                    for route, k, _ in chunk:
+                        yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED,
+                                                    "Ray task exceeded the wall-clock limit")
     finally:
         for actor in free:
             try:
@@ -455,7 +826,7 @@ def run(cfg: RunConfig) -> RunSummary:
     rf = RunResults.open(out, suite=suite.name, n_routes=len(suite), n_seeds=cfg.seeds,
                          agent=agent_name, config=_run_identity(resolved), sensors=sensors,
                          comfort_mode=cfg.comfort_mode,
-                         extra={"latency_mode": cfg.latency})
+                         extra={"latency_mode": cfg.latency, "batch": cfg.batch})
     (out / "config.json").write_text(json.dumps(resolved, indent=2))
     done = rf.done_keys()
     tasks = []
@@ -466,7 +837,12 @@ def run(cfg: RunConfig) -> RunSummary:
             video = str(out / "videos" / f"{route.route_id}_rep{k}.mp4") if cfg.video else None
             tasks.append((route, k, video))
     skipped = len(suite) * cfg.seeds - len(tasks)
-    it = iter_ray(tasks, cfg, agent_name) if cfg.backend == "ray" else iter_local(tasks, cfg, agent_name)
+    if cfg.backend == "ray":
+        it = iter_ray(tasks, cfg, agent_name)
+    elif cfg.batch > 1:
+        it = iter_local_batched(tasks, cfg, agent_name)
+    else:
+        it = iter_local(tasks, cfg, agent_name)
     t0 = time.perf_counter()
     sim_s = 0.0
     bar = _progress(len(suite) * cfg.seeds, skipped, cfg.progress)

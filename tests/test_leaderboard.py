@@ -287,3 +287,17 @@ def test_resuming_a_run_of_another_world_is_refused(tmp_path):
     path = _as_world_1(our_file(tmp_path))
     with pytest.raises(ResultsError, match="world version 1"):
         ResultsFile.open(path, suite="dev", n_routes=2, n_seeds=2, agent="eta_async")
+
+
+def test_a_batched_run_says_so_and_has_no_latency_figure(tmp_path):
+    import dataclasses
+
+    rf = ResultsFile.open(tmp_path / "results.json", suite="dev", n_routes=2, agent="eta_async")
+    for rid, stype in (("1", "Accident"), ("2", "HardBreakRoute")):
+        log = make_log(rid, stype, 0)
+        rf.add(dataclasses.replace(log, extra={"latency": {"mode": "off", "timing": "batched",
+                                                           "batch": 4, "mean_ms": None}}))
+    (row,) = L.load_rows([tmp_path / "results.json"])
+    assert row["latency_mode"] == "off, batched" and row["latency_ms"] is None
+    assert row["agent"] == "eta_async"  # the same row as an unbatched run of the agent
+    assert "off, batched" in L.format_table([row], "md")

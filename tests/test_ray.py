@@ -45,6 +45,7 @@ def test_ray_backend_matches_local(tmp_path):
         kw = dict(agent="cruise", suite="smoke", routes=routes, workers=2, progress=False)
         r = run(RunConfig(out=str(tmp_path / "ray"), backend="ray", **kw))
         loc = run(RunConfig(out=str(tmp_path / "local"), backend="local", **kw))
+        batched = run(RunConfig(out=str(tmp_path / "ray_batch"), backend="ray", batch=2, **kw))
         counted = run(RunConfig(out=str(tmp_path / "counted"), backend="ray",
                                 **{**kw, "agent": str(agent_file), "routes": ("0146", "0196"),
                                    "seeds": 2}))
@@ -60,3 +61,8 @@ def test_ray_backend_matches_local(tmp_path):
     assert len(a) == 3 and a.keys() == b.keys()
     for k in a:
         assert a[k]["scores"] == b[k]["scores"] and a[k]["status"] == b[k]["status"]
+    # --batch 2 on Ray: each actor drives its chunk of routes in lockstep, the same records.
+    from eta_bench.results import driving_differences
+
+    assert driving_differences(load_results(batched.results), load_results(loc.results)) == (3, [])
+    assert load_results(batched.results)["eta_bench"]["batch"] == 2

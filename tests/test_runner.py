@@ -1,6 +1,7 @@
 """The runner: isolation of failing agents, workers equal serial, SIGKILL and resume, latency."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -13,7 +14,8 @@ import numpy as np
 import pytest
 
 from eta_bench.results import load_results, record_key
-from eta_bench.runner import ControlDelay, RunConfig, delay_ticks, run, run_route
+from eta_bench.runner import ControlDelay, RunConfig, RunError, delay_ticks, run, run_route
+from eta_bench.record import Termination
 from eta_bench.scenarios.suites import load_suite
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -253,3 +255,161 @@ def test_existing_results_are_not_overwritten_without_resume(tmp_path):
         run(cfg)
     assert (tmp_path / "x" / "seed_0" / "results.json").read_bytes() == before
 
+
+# --- lockstep batches (--batch B) ----------------------------------------------------------------
+
+ONE_ROUTE_FAILS = '''
+import numpy as np
+from eta_bench.agents.cruise import CruiseAgent
+
+class FailsOn0086(CruiseAgent):
+    """Cruise, but act() raises on route 0086 after 5 ticks; no act_batch: the runner's fallback."""
+    name = "fails-on-0086"
+    def reset(self, route):
+        super().reset(route)
+        self.route, self.t = route.route_id, 0
+    def act(self, obs):
+        self.t += 1
+        if self.route == "0086" and self.t > 5:
+            raise RuntimeError("boom on 0086")
+        return super().act(obs)
+'''
+
+SHORT_ROUTES = ("0146", "0196", "0086")  # smoke: routes cruise ends soonest
+
+
+def _driving(rec):
+    eta = {k: v for k, v in rec["eta_bench"].items() if k not in ("latency", "version")}
+    meta = {k: v for k, v in rec["meta"].items() if k != "duration_system"}
+    return rec["status"], rec["scores"], rec["infractions"], meta, eta
+
+
+def test_latency_measured_with_a_batch_is_refused_in_one_line(tmp_path):
+    res = _cli("run", "--agent", "cruise", "--suite", "smoke", "--batch", "2", "--latency", "measured",
+               "--out", str(tmp_path / "x"))
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1, res.stderr
+    assert "--latency measured" in lines[0] and "--batch" in lines[0]
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(RunError, match="--batch must be >= 1"):
+        RunConfig(agent="cruise", suite="smoke", out="x", batch=0)
+
+
+class _BatchAgent:
+    """act_batch with per-slot state; slot results may be exceptions: raises for route 0086."""
+
+    name, sensors, privileged = "batch-cruise", (), True  # as cruise
+
+    def __init__(self):
+        from eta_bench.agents.cruise import CruiseAgent
+
+        self.inner, self.calls, self.sizes = {}, 0, []
+        self._make = CruiseAgent
+
+    def reset(self, route):  # pragma: no cover - the batch path uses reset_slot
+        raise AssertionError("a batched agent is reset per slot")
+
+    def act(self, obs):  # pragma: no cover
+        raise AssertionError("a batched agent is called per batch")
+
+    def reset_slot(self, slot, route):
+        self.inner[slot] = (route.route_id, self._make(), [0])
+        self.inner[slot][1].reset(route)
+
+    def act_batch(self, observations, slots):
+        self.calls += 1
+        self.sizes.append(len(slots))
+        out = []
+        for o, s in zip(observations, slots):
+            rid, agent, t = self.inner[s]
+            t[0] += 1
+            out.append(RuntimeError("boom on 0086") if rid == "0086" and t[0] > 5 else agent.act(o))
+        return out
+
+
+def test_act_batch_is_called_once_a_tick_and_a_failing_slot_costs_its_route_only():
+    from eta_bench.runner import Lockstep, drive_batched
+
+    suite = load_suite("smoke")
+    routes = [r for r in suite.routes if r.route_id in SHORT_ROUTES]
+    agent = _BatchAgent()
+    lock = Lockstep(lambda: agent, batch=2)
+    logs = dict(drive_batched(lock, [(r.route_id, r, 0, None) for r in routes]))
+    assert logs.keys() == set(SHORT_ROUTES)
+    assert logs["0086"].termination == Termination.AGENT_CRASHED
+    assert "boom on 0086" in logs["0086"].detail
+    assert max(agent.sizes) == 2 and agent.calls == sum(1 for _ in agent.sizes)
+    from eta_bench.agents.cruise import CruiseAgent
+
+    for r in routes:
+        if r.route_id != "0086":  # the others drove as unbatched
+            ref = run_route(CruiseAgent(), r)
+            assert dataclasses.replace(logs[r.route_id], agent="cruise").fingerprint() == ref.fingerprint()
+            assert logs[r.route_id].extra["latency"]["timing"] == "batched"
+            assert logs[r.route_id].extra["latency"]["mean_ms"] is None  # no agent latency
+
+
+@pytest.mark.slow
+def test_a_user_agent_without_act_batch_runs_batched_and_one_crash_costs_one_route(tmp_path):
+    agent = tmp_path / "fails.py"
+    agent.write_text(ONE_ROUTE_FAILS)
+    base = ("run", "--agent", str(agent), "--suite", "smoke", "--routes", ",".join(SHORT_ROUTES),
+            "--quiet")
+    one = _cli(*base, "--out", str(tmp_path / "b1"))
+    three = _cli(*base, "--out", str(tmp_path / "b3"), "--batch", "3", "--workers", "1")
+    assert one.returncode == 0 and three.returncode == 0, three.stderr
+    ra, rb = _records_by_key(tmp_path / "b1"), _records_by_key(tmp_path / "b3")
+    assert ra.keys() == rb.keys() and len(ra) == 3
+    crashed = [k for k, r in rb.items() if r["status"] == "Failed - Agent crashed"]
+    assert [k[0] for k in crashed] == ["0086"] and "boom on 0086" in rb[crashed[0]]["eta_bench"]["detail"]
+    for k in ra:
+        assert _driving(ra[k]) == _driving(rb[k])
+    same = _cli("check", "--results", str(tmp_path / "b3"), "--same-as", str(tmp_path / "b1"))
+    assert same.returncode == 0 and "3 routes in both; driven differently: 0" in same.stdout
+    meta = load_results(tmp_path / "b3")["eta_bench"]
+    assert meta["batch"] == 3 and meta["latency_mode"] == "off"
+
+
+@pytest.mark.slow
+def test_batched_learned_agent_drives_the_smoke_suite_as_unbatched(tmp_path):
+    """mlp's act_batch (one call a tick for all routes) against act() route by route."""
+    base = ("run", "--agent", "mlp", "--suite", "smoke", "--quiet", "--workers", "1")
+    one = _cli(*base, "--out", str(tmp_path / "b1"))
+    five = _cli(*base, "--out", str(tmp_path / "b5"), "--batch", "5")
+    assert one.returncode == 0 and five.returncode == 0, five.stderr
+    same = _cli("check", "--results", str(tmp_path / "b5"), "--same-as", str(tmp_path / "b1"))
+    assert same.returncode == 0, same.stdout
+    assert "5 routes in both; driven differently: 0" in same.stdout
+    lat = load_results(tmp_path / "b5")["_checkpoint"]["records"][0]["eta_bench"]["latency"]
+    assert lat["timing"] == "batched" and lat["batch"] == 5 and lat["mean_ms"] is None
+
+
+@pytest.mark.slow
+def test_sigkill_of_a_batched_run_then_resume_drives_only_the_unfinished_routes(tmp_path):
+    base = ["run", "--agent", COUNTING_AGENT, "--suite", "smoke", "--routes", ",".join(KILL_ROUTES),
+            "--workers", "1", "--batch", "2", "--quiet"]
+    ref = _cli(*base, "--out", str(tmp_path / "ref"), env={**os.environ, "ETA_TEST_RESETS": str(tmp_path / "ref.txt")})
+    assert ref.returncode == 0, ref.stderr
+    reference = _records_by_key(tmp_path / "ref")
+    out, killed_log = tmp_path / "killed", tmp_path / "killed.txt"
+    # Two slots, an agent each: the first to end its route stops at its next reset, which holds
+    # the whole batch: 1 record on disk, 3 resets, 3 routes to go.
+    p = subprocess.Popen([sys.executable, "-m", "eta_bench.cli", *base, "--out", str(out)], cwd=ROOT,
+                         start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         env={**os.environ, "ETA_TEST_RESETS": str(killed_log), "ETA_TEST_HOLD": "1"})
+    try:
+        _wait_for(lambda: _n_records(out) == 1 and len(_resets(killed_log)) == 3, "1 record and 3 resets", p)
+    finally:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+    finished = {r["route_id"].split("_")[1] for r in load_results(out)["_checkpoint"]["records"]}
+    assert len(finished) == 1
+    resumed_log = tmp_path / "resumed.txt"
+    res = _cli(*base, "--out", str(out), "--resume", env={**os.environ, "ETA_TEST_RESETS": str(resumed_log)})
+    assert res.returncode == 0, res.stderr
+    assert sorted(_resets(resumed_log)) == sorted(set(KILL_ROUTES) - finished)
+    got = _records_by_key(out)
+    assert got.keys() == reference.keys()
+    for k in got:
+        assert _driving(got[k]) == _driving(reference[k])
+    assert _fingerprints(out) == _fingerprints(tmp_path / "ref")

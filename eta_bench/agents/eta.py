@@ -3,6 +3,7 @@ inference with f_large off the critical path, the waypoint controller and latenc
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -738,6 +739,68 @@ class LearnedAgent(Agent, nn.Module):
                 "engine": "async" if self.cfg.is_async else "sync",  # the runner overwrites "mode"
                 "weights": self.weights}
 
+    # --- batches of routes (the runner's --batch): one forward pass per part for all slots ---
+    # The per-route state lives in these attributes; each slot keeps its own copy, swapped in
+    # around the per-slot part of act_batch (the controller, the history, the figures).
+    _SLOT_STATE = ("controller", "_latency", "_cpu", "predicted_path")
+    # True: act_batch gives each slot the controls act() would, bit for bit. The encoders' batched
+    # convolutions are (on CPU, these shapes); the heads' batched matmuls are not (a few 1e-6 off
+    # a row's own matmul), so the heads then run row by row, which costs little: they are small.
+    batch_exact = True
+
+    def _heads(self, head, inputs: list, n: int) -> torch.Tensor:
+        """head(*inputs) on a batch of n: at once, or row by row where batch_exact; each input
+        is a tensor of n rows or a list of them."""
+        if not self.batch_exact:
+            return head(*inputs)
+        rows = []
+        for i in range(n):
+            row = [[t[i:i + 1] for t in x] if isinstance(x, list) else x[i:i + 1] for x in inputs]
+            out = head(*row)
+            rows.append(out[0] if isinstance(out, tuple) else out)
+        return torch.cat(rows)
+
+    def reset_slot(self, slot: int, route=None) -> None:
+        self.__dict__.setdefault("_slot_states", {}).pop(slot, None)
+        with self._in_slot(slot):
+            self.controller = WaypointController(self.cfg.controller)
+            self.reset(route)
+
+    @contextlib.contextmanager
+    def _in_slot(self, slot: int):
+        mine = {k: getattr(self, k) for k in self._SLOT_STATE}
+        states = self.__dict__.setdefault("_slot_states", {})
+        saved = states.get(slot)
+        if saved is not None:
+            for k, v in saved.items():
+                setattr(self, k, v)
+        try:
+            yield
+        finally:
+            states[slot] = {k: getattr(self, k) for k in self._SLOT_STATE}
+            for k, v in mine.items():
+                setattr(self, k, v)
+
+    def info_slot(self, slot: int) -> dict:
+        with self._in_slot(slot):
+            return self.info()
+
+    @property
+    def predicted_paths(self) -> dict:
+        return {k: v["predicted_path"] for k, v in self.__dict__.get("_slot_states", {}).items()}
+
+    def _controls(self, res: torch.Tensor, observations, slots) -> list:
+        """Row i of the batch's residuals through slot i's controller; an exception in one
+        slot is that slot's result, the others go on."""
+        out = []
+        for i, (obs, slot) in enumerate(zip(observations, slots)):
+            try:
+                with self._in_slot(slot):
+                    out.append(self._control(res[i:i + 1], float(obs.speed)))
+            except Exception as exc:
+                out.append(exc)
+        return out
+
     def _control(self, res: torch.Tensor, speed: float) -> np.ndarray:
         wp, path = residuals_to_action(res.float())
         wp, path = wp[0].numpy().astype(float), path[0].numpy().astype(float)
@@ -785,6 +848,10 @@ class EtaAgent(LearnedAgent):
         elif cfg.is_async:
             self.engine = LargeEncoderEngine(lambda x: m.pool(self.large(x)), rt.max_batch,
                                              rt.large_threads, rt.large_nice)
+        if self.engine is not None:
+            # One f_large stream per agent, keyed by one route's frame times: a batch of routes
+            # takes one agent per slot (the runner's fallback), not act_batch.
+            self.act_batch = None
         self._history: dict[int, tuple] = {}  # frame key [ms] -> (residuals, speed, target points)
         self.stale_ticks = 0
         self.waited_ms = 0.0
@@ -920,6 +987,27 @@ class EtaAgent(LearnedAgent):
         self.waited_ms += 1000.0 * waited
         return ctrl
 
+    @torch.inference_mode()
+    def act_batch(self, observations, slots) -> list:
+        """Sync variants: act() of every slot at once, one forward pass per part (f_large,
+        f_small, f_action) on the stacked frames."""
+        m = self.model
+        inputs = [_inputs(o) for o in observations]
+        img = torch.stack([x[0] for x in inputs])
+        speed = torch.cat([x[1] for x in inputs])
+        tp = torch.cat([x[2] for x in inputs])
+        feats = self._features()
+        visual = []
+        if feats in ("large", "gt"):
+            visual.append(m.pool(self.large(img)))
+        if feats in ("small", "async", "gt"):
+            visual.append(m.pool(self._small(img)))
+        if self.batch_exact:
+            res = self._heads(self._action, [visual, speed, tp], len(observations))
+        else:
+            res, _ = self._action(visual, speed, tp)
+        return self._controls(res, observations, slots)
+
     @staticmethod
     def _prior(speed: torch.Tensor, tp: torch.Tensor):
         """Conditioning of a frame without a predicted action (the first tick)."""
@@ -941,6 +1029,16 @@ class MlpAgent(LearnedAgent):
         self._latency.append(1000.0 * (time.perf_counter() - t0))
         self._cpu.append(1000.0 * (time.thread_time() - c0))
         return ctrl
+
+    @torch.inference_mode()
+    def act_batch(self, observations, slots) -> list:
+        """act() of every slot at once: one forward pass on the stacked inputs."""
+        speed = torch.tensor([float(o.speed) for o in observations])
+        tp = torch.stack([torch.as_tensor(np.asarray(o.target_points, dtype=np.float32)).reshape(2, 2)
+                          for o in observations])
+        cmd = torch.tensor([int(o.command) for o in observations])
+        res = self._heads(self.model, [speed, tp, cmd], len(observations))
+        return self._controls(res, observations, slots)
 
 
 def make_agent(name: str, config: AgentConfig | None = None, checkpoint: str | Path | bool | None = None,

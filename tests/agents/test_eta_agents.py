@@ -496,3 +496,66 @@ def test_the_forecaster_reads_the_agents_own_prediction_of_half_a_second_ago():
     # The predictions it was fed are not the prior (so the check above can tell them apart).
     assert not torch.allclose(fed[20][0], prior_residuals(fed[20][1]), atol=1e-3)
     assert not torch.equal(fed[20][2], fed[21][2])
+
+
+def _same_weights(name):
+    a = _agent(name)
+    b = make_agent(name, a.cfg, checkpoint=False)
+    b.model.load_state_dict(a.model.state_dict())
+    return a, b
+
+
+@pytest.mark.parametrize("name", [n for n in eta.VARIANTS
+                                  if not eta.load_config(n).is_async])
+def test_act_batch_gives_each_slot_the_controls_of_act_bit_for_bit(name):
+    """Three slots on three frame streams, slot 1 starting a new route halfway: act_batch's
+    controls, paths and latency-free figures equal those of one agent per route calling act()."""
+    batched, _ = _same_weights(name)
+    streams = [list(eta.synthetic_observations(16, seed=s)) for s in range(4)]
+    singles = []
+    for k in range(3):
+        s = make_agent(name, batched.cfg, checkpoint=False)
+        s.model.load_state_dict(batched.model.state_dict())
+        s.reset(None)
+        singles.append(s)
+        batched.reset_slot(k, None)
+    for t in range(16):
+        if t == 8:  # slot 1's route ends; the next one starts on another stream
+            batched.reset_slot(1, None)
+            singles[1].reset(None)
+            streams[1] = streams[3][:8] * 2
+        obs = [streams[k][t] for k in range(3)]
+        got = batched.act_batch(obs, [0, 1, 2])
+        for k in range(3):
+            want = singles[k].act(obs[k])
+            assert np.array_equal(got[k], want), (name, t, k)
+            assert np.array_equal(batched.predicted_paths[k], singles[k].predicted_path)
+
+
+def test_async_variants_are_batched_through_one_agent_per_slot():
+    from eta_bench.runner import has_act_batch
+
+    agent = _agent("async")
+    try:
+        assert not has_act_batch(agent)  # one f_large stream per agent: the runner's fallback
+    finally:
+        agent.close()
+    assert has_act_batch(_agent("base")) and has_act_batch(_agent("mlp"))
+
+
+def test_a_slot_whose_controller_fails_is_that_slots_result_only(monkeypatch):
+    agent = _agent("mlp")
+    for k in range(2):
+        agent.reset_slot(k, None)
+    obs = list(eta.synthetic_observations(2))
+    real = eta.WaypointController.__call__
+    bad = agent._slot_states[1]["controller"]
+
+    def fails_for_slot_1(self, *a):
+        if self is bad:
+            raise RuntimeError("controller of slot 1")
+        return real(self, *a)
+
+    monkeypatch.setattr(eta.WaypointController, "__call__", fails_for_slot_1)
+    got = agent.act_batch(obs, [0, 1])
+    assert isinstance(got[1], RuntimeError) and got[0].shape == (2,)
