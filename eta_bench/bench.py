@@ -151,3 +151,43 @@ def bench_sim(ticks: int = 400, route_type: str = TYPICAL) -> dict:
                 "vehicles (IDMVehicle, Vehicle) on the same road and actors, no camera, no events",
         "numpy": np.__version__,
     }
+
+
+def bench_runs(agents=("async", "base", "mlp"), suite: str = "mini", workers: int = 2,
+               batch: int = 4, routes: int | None = None, out: str | os.PathLike | None = None) -> list[dict]:
+    """Wall time of `eta-bench run` per agent, unbatched and with --batch `batch`, side by side
+    in one sitting on this machine; the throughput ratio; whether the records are the same.
+
+    routes: the suite's first N routes only (None: all). out: where the runs go (a temporary
+    folder, removed afterwards, when None)."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from eta_bench.results import driving_differences, load_results
+    from eta_bench.runner import RunConfig, run
+    from eta_bench.scenarios.suites import load_suite
+
+    ids = tuple(r.route_id for r in load_suite(suite).routes)
+    ids = ids[:routes] if routes else None
+    root = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="eta_bench_runs_"))
+    rows = []
+    try:
+        for agent in agents:
+            wall = {}
+            for b in (1, batch):
+                d = root / f"{agent}_b{b}"
+                t0 = time.perf_counter()
+                run(RunConfig(agent=agent, suite=suite, routes=ids, out=str(d), workers=workers,
+                              batch=b, progress=False))
+                wall[b] = time.perf_counter() - t0
+            n, differ = driving_differences(load_results(root / f"{agent}_b{batch}"),
+                                            load_results(root / f"{agent}_b1"))
+            rows.append({"agent": agent, "suite": suite, "routes": n, "workers": workers,
+                         "batch": batch, "wall_s_unbatched": wall[1], "wall_s_batched": wall[batch],
+                         "throughput_ratio": wall[1] / wall[batch], "routes_driven_differently": len(differ),
+                         "load_average_1min": os.getloadavg()[0]})
+    finally:
+        if out is None:
+            shutil.rmtree(root, ignore_errors=True)
+    return rows

@@ -230,6 +230,21 @@ def cmd_bench(a) -> int:
             if bad:
                 raise UsageError(f"--agents: unknown variant '{bad[0]}' (one of {', '.join(VARIANTS)})")
         res = bench_agents(ticks=a.ticks or 100, agents=names, hz=a.hz or None)
+    elif a.what == "runs":
+        from eta_bench.bench import bench_runs
+
+        if a.batch < 2 or a.workers < 1:
+            raise UsageError(f"bench runs: --batch must be >= 2 and --workers >= 1 "
+                             f"(got {a.batch}, {a.workers})")
+        names = a.agents.split(",") if a.agents else ["async", "base", "mlp"]
+        res = bench_runs(names, suite=a.suite, workers=a.workers, batch=a.batch, routes=a.routes)
+        if not a.json:
+            for r in res:
+                print(f"{r['agent']:>10} on {r['suite']} ({r['routes']} routes, {r['workers']} workers): "
+                      f"unbatched {r['wall_s_unbatched']:.1f} s, --batch {r['batch']} "
+                      f"{r['wall_s_batched']:.1f} s, throughput x{r['throughput_ratio']:.2f}, "
+                      f"routes driven differently: {r['routes_driven_differently']}")
+            return 0
     else:
         raise UsageError(f"unknown benchmark '{a.what}'")
     if a.json:
@@ -388,12 +403,16 @@ def build_parser() -> argparse.ArgumentParser:
     rp.set_defaults(fn=cmd_reproduce)
 
     b = sub.add_parser("bench", help="speed benchmarks that print figures")
-    b.add_argument("what", choices=("sim", "agents"))
+    b.add_argument("what", choices=("sim", "agents", "runs"))
     b.add_argument("--json", action="store_true")
     b.add_argument("--ticks", type=int, default=None, help="ticks per measurement")
     b.add_argument("--hz", type=float, default=20.0,
                    help="agents: frames per second fed to each agent (20: the camera's rate; 0: back to back)")
     b.add_argument("--agents", default=None, help="agents: comma-separated variants (default: all)")
+    b.add_argument("--suite", default="mini", help="runs: the suite driven")
+    b.add_argument("--workers", type=int, default=2, help="runs: worker processes")
+    b.add_argument("--batch", type=int, default=4, help="runs: --batch of the batched runs")
+    b.add_argument("--routes", type=int, default=None, help="runs: the suite's first N routes only")
     b.set_defaults(fn=cmd_bench)
     return p
 

@@ -180,3 +180,16 @@ def test_bench2drive_merge_rules_give_the_leaderboard_numbers(smoke_run):
     assert merged["driving score"] == pytest.approx(ds) == pytest.approx(row["driving_score"])
     assert 100.0 * merged["success rate"] == pytest.approx(100.0 * sum(ok) / 5)
     assert 100.0 * merged["success rate"] == pytest.approx(row["success_rate"])
+
+
+@pytest.mark.slow
+def test_bench_runs_times_unbatched_and_batched_runs_of_the_same_routes():
+    res = cli("bench", "runs", "--agents", "mlp", "--suite", "smoke", "--routes", "2",
+              "--workers", "1", "--batch", "2", "--json")
+    assert res.returncode == 0, res.stderr
+    (row,) = json.loads(res.stdout)
+    assert row["agent"] == "mlp" and row["routes"] == 2 and row["batch"] == 2
+    assert row["wall_s_unbatched"] > 0 and row["wall_s_batched"] > 0
+    assert row["throughput_ratio"] == pytest.approx(row["wall_s_unbatched"] / row["wall_s_batched"])
+    assert row["routes_driven_differently"] == 0
+    one_line_error(cli("bench", "runs", "--batch", "1"), "--batch must be >= 2")
