@@ -95,7 +95,7 @@ def cmd_run(a) -> int:
     cfg = RunConfig(agent=a.agent, suite=a.suite, out=out, routes=routes, seeds=a.seeds,
                     workers=a.workers, resume=a.resume, video=a.video, backend=a.backend,
                     route_timeout=a.route_timeout, latency=a.latency, comfort_mode=a.comfort,
-                    progress=not a.quiet)
+                    progress=not a.quiet, batch=a.batch)
     s = run(cfg)
     print(f"{s.done}/{s.total} routes in {s.out}: DS {s.driving_score:.2f}, SR {s.success_rate:.1f} %, "
           f"wall {s.wall_s:.1f} s, {s.sim_s / max(s.wall_s, 1e-9):.1f} simulated s per wall s"
@@ -174,7 +174,7 @@ def _check_same(path: str, other: str) -> int:
     def load(p):
         if not os.path.exists(p):
             raise UsageError(f"results not found: {p}")
-        return load_results(os.path.join(p, "results.json") if os.path.isdir(p) else p)
+        return load_results(p)  # a run folder reads as all its seeds
 
     n, differ = driving_differences(load(path), load(other))
     if n == 0:
@@ -229,6 +229,21 @@ def cmd_bench(a) -> int:
             if bad:
                 raise UsageError(f"--agents: unknown variant '{bad[0]}' (one of {', '.join(VARIANTS)})")
         res = bench_agents(ticks=a.ticks or 100, agents=names, hz=a.hz or None)
+    elif a.what == "runs":
+        from eta_bench.bench import bench_runs
+
+        if a.batch < 2 or a.workers < 1:
+            raise UsageError(f"bench runs: --batch must be >= 2 and --workers >= 1 "
+                             f"(got {a.batch}, {a.workers})")
+        names = a.agents.split(",") if a.agents else ["async", "base", "mlp"]
+        res = bench_runs(names, suite=a.suite, workers=a.workers, batch=a.batch, routes=a.routes)
+        if not a.json:
+            for r in res:
+                print(f"{r['agent']:>10} on {r['suite']} ({r['routes']} routes, {r['workers']} workers): "
+                      f"unbatched {r['wall_s_unbatched']:.1f} s, --batch {r['batch']} "
+                      f"{r['wall_s_batched']:.1f} s, throughput x{r['throughput_ratio']:.2f}, "
+                      f"routes driven differently: {r['routes_driven_differently']}")
+            return 0
     else:
         raise UsageError(f"unknown benchmark '{a.what}'")
     if a.json:
@@ -313,6 +328,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--backend", choices=("local", "ray"), default="local")
     r.add_argument("--latency", default="off", help="off | measured | MS: controls take effect after it")
     r.add_argument("--route-timeout", type=float, default=600.0, help="wall-clock limit per route [s]")
+    r.add_argument("--batch", type=int, default=1,
+                   help="routes each worker drives in lockstep, one agent call per tick [default 1]")
     r.add_argument("--comfort", choices=("b2d", "physical"), default="b2d")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(fn=cmd_run)
@@ -386,12 +403,16 @@ def build_parser() -> argparse.ArgumentParser:
     rp.set_defaults(fn=cmd_reproduce)
 
     b = sub.add_parser("bench", help="speed benchmarks that print figures")
-    b.add_argument("what", choices=("sim", "agents"))
+    b.add_argument("what", choices=("sim", "agents", "runs"))
     b.add_argument("--json", action="store_true")
     b.add_argument("--ticks", type=int, default=None, help="ticks per measurement")
     b.add_argument("--hz", type=float, default=20.0,
                    help="agents: frames per second fed to each agent (20: the camera's rate; 0: back to back)")
     b.add_argument("--agents", default=None, help="agents: comma-separated variants (default: all)")
+    b.add_argument("--suite", default="mini", help="runs: the suite driven")
+    b.add_argument("--workers", type=int, default=2, help="runs: worker processes")
+    b.add_argument("--batch", type=int, default=4, help="runs: --batch of the batched runs")
+    b.add_argument("--routes", type=int, default=None, help="runs: the suite's first N routes only")
     b.set_defaults(fn=cmd_bench)
     return p
 

@@ -77,9 +77,9 @@ def test_check_against_own_baseline_passes(smoke_run, tmp_path):
 
 
 def test_check_same_as_compares_the_driving_of_two_runs(smoke_run, tmp_path):
-    res = cli("check", "--results", smoke_run, "--same-as", smoke_run / "results.json")
+    res = cli("check", "--results", smoke_run, "--same-as", smoke_run / "seed_0" / "results.json")
     assert res.returncode == 0 and "5 routes in both; driven differently: 0" in res.stdout
-    data = json.loads((smoke_run / "results.json").read_text())
+    data = json.loads((smoke_run / "seed_0" / "results.json").read_text())
     rec = data["_checkpoint"]["records"][1]
     # A status this record does not have (on world v2 cruise is blocked on smoke 0046).
     other = ("Completed", "Failed - Agent got blocked")
@@ -168,7 +168,7 @@ def test_bench2drive_merge_rules_give_the_leaderboard_numbers(smoke_run):
     from eta_bench.leaderboard import b2d_merge_scores, load_rows
     from eta_bench.results import load_results
 
-    data = load_results(smoke_run / "results.json")
+    data = load_results(smoke_run / "seed_0" / "results.json")
     merged = b2d_merge_scores(data, n_routes=5)
     # The merge tool by hand: sum of score_composed over the route count; success as defined.
     recs = data["_checkpoint"]["records"]
@@ -180,3 +180,16 @@ def test_bench2drive_merge_rules_give_the_leaderboard_numbers(smoke_run):
     assert merged["driving score"] == pytest.approx(ds) == pytest.approx(row["driving_score"])
     assert 100.0 * merged["success rate"] == pytest.approx(100.0 * sum(ok) / 5)
     assert 100.0 * merged["success rate"] == pytest.approx(row["success_rate"])
+
+
+@pytest.mark.slow
+def test_bench_runs_times_unbatched_and_batched_runs_of_the_same_routes():
+    res = cli("bench", "runs", "--agents", "mlp", "--suite", "smoke", "--routes", "2",
+              "--workers", "1", "--batch", "2", "--json")
+    assert res.returncode == 0, res.stderr
+    (row,) = json.loads(res.stdout)
+    assert row["agent"] == "mlp" and row["routes"] == 2 and row["batch"] == 2
+    assert row["wall_s_unbatched"] > 0 and row["wall_s_batched"] > 0
+    assert row["throughput_ratio"] == pytest.approx(row["wall_s_unbatched"] / row["wall_s_batched"])
+    assert row["routes_driven_differently"] == 0
+    one_line_error(cli("bench", "runs", "--batch", "1"), "--batch must be >= 2")
