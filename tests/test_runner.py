@@ -83,13 +83,13 @@ def test_a_failing_agent_gets_agent_crashed_and_the_run_goes_on(tmp_path, which)
 
 @pytest.mark.slow  # cruise is pinned by the obstacles of these routes until the tick cap
 def test_workers_give_the_same_results_as_serial(tmp_path):
-    routes = tuple(r.route_id for r in load_suite("mini").routes[:6])
-    a = run(RunConfig(agent="cruise", suite="mini", routes=routes, out=str(tmp_path / "w1"),
+    routes = KILL_ROUTES  # the four smoke routes cruise ends soonest
+    a = run(RunConfig(agent="cruise", suite="smoke", routes=routes, out=str(tmp_path / "w1"),
                       workers=1, progress=False))
-    b = run(RunConfig(agent="cruise", suite="mini", routes=routes, out=str(tmp_path / "w2"),
+    b = run(RunConfig(agent="cruise", suite="smoke", routes=routes, out=str(tmp_path / "w2"),
                       workers=2, progress=False))
     ra, rb = _records_by_key(a.results), _records_by_key(b.results)
-    assert len(ra) == 6 and ra.keys() == rb.keys()
+    assert len(ra) == 4 and ra.keys() == rb.keys()
     for k in ra:
         assert _scores(ra[k]) == _scores(rb[k])
     assert a.driving_score == b.driving_score

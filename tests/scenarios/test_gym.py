@@ -22,6 +22,9 @@ from eta_bench.sim.world import RouteSpec
 
 ROOT = Path(__file__).resolve().parents[2]
 FAST = {"observation": {"type": "Dict", "keys": ["speed"]}}  # no rendering: replays run fast
+# Cruise runs into the braking car of this type (a vehicle collision) and is blocked behind it
+# after 70 s: a short route with an infraction. (Behind Accident's car it waits for the tick cap.)
+CRASH = "HardBreakRoute"
 
 
 def _python(code: str) -> subprocess.CompletedProcess:
@@ -79,20 +82,20 @@ def _cruise(route: RouteSpec):
 
 
 def test_return_equals_the_runners_driving_score_on_a_type_id():
-    st = registry.get("Accident")
-    route = RouteSpec("Accident_gym", "Accident", {}, seed=3, town=st.towns[0])
+    st = registry.get(CRASH)
+    route = RouteSpec(f"{CRASH}_gym", CRASH, {}, seed=3, town=st.towns[0])
     log, actions = _cruise(route)
     ds = driving_score(log)
     assert infraction_penalty(log) < 1.0 and 0.0 < ds < 100.0  # an infraction, so IP matters
 
-    env = gymnasium.make(env_id("Accident"), config=FAST)
+    env = gymnasium.make(env_id(CRASH), config=FAST)
     total, info, done = _replay(env, actions, seed=3)
     assert done and info["termination"] == log.termination.value
     assert total == pytest.approx(ds, abs=1e-9)
     assert (info["driving_score"], info["route_completion"], info["infraction_penalty"]) == (
         ds, route_completion(log), infraction_penalty(log))
 
-    env = gymnasium.make(env_id("Accident"), config={**FAST, "reward": "progress"})
+    env = gymnasium.make(env_id(CRASH), config={**FAST, "reward": "progress"})
     total, info, _ = _replay(env, actions, seed=3)
     assert total == pytest.approx(route_completion(log), abs=1e-9)
 
@@ -123,9 +126,9 @@ def test_return_equals_the_runners_driving_score_on_a_suite_route():
 
 
 def test_info_carries_the_ticks_events_and_the_penalty_reward_charges_them():
-    st = registry.get("Accident")
-    log, actions = _cruise(RouteSpec("Accident_gym", "Accident", {}, seed=3, town=st.towns[0]))
-    env = gymnasium.make(env_id("Accident"), config={**FAST, "reward": "penalty"})
+    st = registry.get(CRASH)
+    log, actions = _cruise(RouteSpec(f"{CRASH}_gym", CRASH, {}, seed=3, town=st.towns[0]))
+    env = gymnasium.make(env_id(CRASH), config={**FAST, "reward": "penalty"})
     env.reset(seed=3)
     seen = []
     for a in actions:
@@ -180,7 +183,9 @@ def test_vector_example_runs_and_is_deterministic_per_seed():
         import gym_vector
     finally:
         sys.path.pop(0)
-    first, again, other = gym_vector.main(seed=0), gym_vector.main(seed=0), gym_vector.main(seed=1)
+    # On smoke (short routes for this policy); the README's test below runs the default suite.
+    runs = [gym_vector.main(seed=s, suite="smoke") for s in (0, 0, 1)]
+    first, again, other = runs
     assert first == again and len(first) == 2
     assert first != other
     for r in first:
