@@ -166,13 +166,14 @@ def follow_lane(snap: Snapshot, a: ActorState, t: np.ndarray) -> tuple[np.ndarra
 
 def ego_boxes(cfg: ExpertConfig, plan: RoutePlan, path, s_e, v, horizon):
     """Times (T,) and ego boxes (T, 4, 2) along the planned path at the present speed (at least
-    the planning floor), grown above 5 m/s."""
+    the planning floor), heading along the path, grown above 5 m/s."""
     t = np.arange(0.0, horizon + 1e-9, cfg.forecast_dt)
     vp = max(v, cfg.forecast_plan_min_speed)
     ss = np.clip(s_e + vp * t, 0, plan.s[-1])
     pts = plan.points(path, ss)
-    k = np.clip(ss.astype(int), 0, plan.P - 1)
-    yaw = np.arctan2(plan.fwd[k, 1], plan.fwd[k, 0])
+    # Headings along the planned (shifted) path: a box turning back into its lane turns with it.
+    d = plan.points(path, ss + 1.0) - plan.points(path, ss - 1.0)
+    yaw = np.arctan2(d[:, 1], d[:, 0])
     grow = v > 5.0
     L = EGO_L * (cfg.forecast_ego_length_scale if grow else 1.0)
     Wd = EGO_W * (cfg.forecast_ego_width_scale if grow else 1.0)

@@ -122,6 +122,13 @@ def lane_safe(cfg: ExpertConfig, snap: Snapshot, acts: Actors, target_lanes, p_m
     return True
 
 
+def oncoming_stop(cfg: ExpertConfig, v: float) -> float:
+    """Distance [m] an oncoming car at v [m/s] covers before it stands, once the ego pulls into
+    its lane: a reaction time, then comfortable braking (a driver brakes for a car coming at it
+    in its lane; the world's traffic is IDM and does)."""
+    return v * cfg.overtake_oncoming_reaction + v * v / (2 * cfg.overtake_oncoming_decel)
+
+
 def gap_speed(snap: Snapshot, acts: Actors, lanes, v_nom):
     """A speed that brings the ego beside the nearest usable gap of the target lane."""
     cars = [(float(np.dot(a.position, np.array([np.cos(a.heading), np.sin(a.heading)]))), a)
@@ -407,8 +414,11 @@ class LateralPlanner:
             if d_end < 0 and a.speed < 0.1:
                 return False  # standing in the zone
             t_o = d_end / max(a.speed, 0.1)
-            if t_o < t_ego + cfg.overtake_time_margin + cfg.overtake_time_margin_per_mps * a.speed:
-                return False
+            if t_o >= t_ego + cfg.overtake_time_margin + cfg.overtake_time_margin_per_mps * a.speed:
+                continue  # it reaches the zone's end after the ego is back in its lane
+            if d_end > oncoming_stop(cfg, a.speed) + cfg.overtake_oncoming_gap:
+                continue  # it sees the ego in its lane early enough to stop short of the zone
+            return False
         return True
 
     def _compute_shift(self) -> np.ndarray:
