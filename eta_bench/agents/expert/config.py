@@ -53,6 +53,7 @@ class ExpertConfig:
     forecast_ped_min_speed: float = 0.5
     forecast_plan_min_speed: float = 2.0
     forecast_actor_range: float = 60.0
+    forecast_brake_min: float = 1.0
     junction_check_dist: float = 35.0
     junction_horizon: float = 8.0
     junction_pet_before: float = 1.0

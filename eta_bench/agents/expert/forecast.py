@@ -70,14 +70,23 @@ def overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return ~sep
 
 
-def ctrv(pos, yaw, v, yaw_rate, t) -> tuple[np.ndarray, np.ndarray]:
+def ctrv(pos, yaw, v, yaw_rate, t, acc=None) -> tuple[np.ndarray, np.ndarray]:
     """Constant speed and yaw rate rollouts. pos (N, 2), yaw, v, yaw_rate (N,), t (T,).
-    Returns positions (N, T, 2) and headings (N, T)."""
+    acc (N,) [m/s2], optional: braking (negative values) slows each rollout to a stop along
+    the same arc. Returns positions (N, T, 2) and headings (N, T)."""
     pos = np.asarray(pos, dtype=float).reshape(-1, 2)
     yaw = np.asarray(yaw, dtype=float).reshape(-1, 1)
     v = np.asarray(v, dtype=float).reshape(-1, 1)
     w = np.clip(np.asarray(yaw_rate, dtype=float).reshape(-1, 1), -MAX_YAW_RATE, MAX_YAW_RATE)
     t = np.asarray(t, dtype=float)[None, :]
+    if acc is not None:
+        # Braking along the arc the car turns on now: the time it has driven at its present
+        # speed when it has covered the braked distance.
+        a = np.minimum(np.asarray(acc, dtype=float).reshape(-1, 1), 0.0)
+        t_stop = np.where(a < 0, v / np.maximum(-a, 1e-9), np.inf)
+        tb = np.minimum(t, t_stop)
+        d = v * tb + 0.5 * a * tb * tb
+        t = np.where(v > 1e-6, d / np.maximum(v, 1e-6), t)
     h = yaw + w * t
     small = np.abs(w) < 1e-4
     ws = np.where(small, 1.0, w)
@@ -183,7 +192,8 @@ def ego_boxes(cfg: ExpertConfig, plan: RoutePlan, path, s_e, v, horizon):
 def first_overlap(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, ego, path, s_e, v,
                   horizon) -> tuple[float | None, str | None]:
     """First time [s] an ego box along the path overlaps an actor's box forecast at constant
-    speed and yaw rate (pedestrians at least ped_min_size square and ped_min_speed)."""
+    speed and yaw rate (pedestrians at least ped_min_size square and ped_min_speed; a vehicle
+    braking harder than brake_min brakes on at that rate)."""
     if acts.n == 0:
         return None, None
     t, eb = ego_boxes(cfg, plan, path, s_e, v, horizon)
@@ -201,7 +211,12 @@ def first_overlap(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, ego, path, s
     L = np.where(ped, np.maximum(L, cfg.forecast_ped_min_size), L)
     Wd = np.where(ped, np.maximum(Wd, cfg.forecast_ped_min_size), Wd)
     V = np.where(ped, np.maximum(V, cfg.forecast_ped_min_speed), V)
-    Pt, Ht = ctrv(acts.pos[idx], acts.yaw[idx], V, acts.yaw_rate[idx], t)  # Shape: (N, T, 2)
+    # Vehicles braking now brake on (to a stop): an oncoming car braking for the ego in its lane
+    # is not forecast to run into it.
+    brake = np.array([acts.kind[i] in VEHICLE_KINDS and acts.states[i].accel_along <
+                      -cfg.forecast_brake_min for i in idx])
+    A = np.where(brake, [acts.states[i].accel_along for i in idx], 0.0)
+    Pt, Ht = ctrv(acts.pos[idx], acts.yaw[idx], V, acts.yaw_rate[idx], t, A)  # Shape: (N, T, 2)
     # Bounding circles first: only pairs that can touch get the box test.
     ec = eb.mean(-2)  # Shape: (T, 2)
     r_e = 0.5 * np.hypot(*(eb[0, 0] - eb[0, 2]))
