@@ -60,9 +60,11 @@ class ExpertConfig:
     junction_pet_after: float = 2.5
     junction_go_acc: float = 1.5
     junction_radius: float = 1.4
+    junction_close_margin: float = 0.5
     junction_actor_range: float = 90.0
     junction_conflict_margin: float = 0.6
     junction_wait_back: float = 0.5
+    junction_creep: float = 2.5
     lane_change_follower_brake: float = 2.0
     lane_change_follower_time_gap: float = 0.8
     lane_change_leader_gap: float = 4.0

@@ -75,11 +75,42 @@ def green_for_ego(plan: RoutePlan, snap: Snapshot, s_in: float) -> bool:
     return True
 
 
+def headings(pts: np.ndarray, fallback: float) -> np.ndarray:
+    """Headings [rad] (T,) of a trajectory of positions (T, 2), from its steps; where it does
+    not move, the last heading (fallback at its start)."""
+    d = np.diff(pts, axis=0)
+    moving = np.linalg.norm(d, axis=1) > 1e-3
+    h = np.full(len(pts), float(fallback))
+    last = float(fallback)
+    for k in range(len(d)):
+        if moving[k]:
+            last = float(np.arctan2(d[k, 1], d[k, 0]))
+        h[k] = last
+    h[-1] = last
+    return h
+
+
+def circle_gap(p_a, h_a, p_b, h_b) -> np.ndarray:
+    """Least distance [m] between the three circle centres of two cars (the 3-circle model:
+    at the centre and a third of the car length fore and aft), for every pair of times.
+    p_a (Ta, 2), h_a (Ta,), p_b (Tb, 2), h_b (Tb,). Returns (Ta, Tb)."""
+    off = np.array([-1.0, 0.0, 1.0]) * EGO_L / 3
+
+    def centres(p, h):
+        f = np.stack([np.cos(h), np.sin(h)], -1)  # Shape: (T, 2)
+        return p[:, None, :] + off[None, :, None] * f[:, None, :]  # Shape: (T, 3, 2)
+
+    ca, cb = centres(p_a, h_a), centres(p_b, h_b)
+    d = np.linalg.norm(ca[:, None, :, None, :] - cb[None, :, None, :, :], axis=-1)
+    return d.min(axis=(2, 3))
+
+
 def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, v0,
                    s_out) -> bool:
     """Whether the ego, going now, crosses the junction without meeting anyone: the ego along
     its path accelerating at go_acc, each other car along its lane (forecast.follow_lane);
-    a conflict is a pair of positions closer than two circle radii within the PET window."""
+    a conflict is a pair of positions whose 3-circle models come closer than two circle radii
+    and close_margin within the PET window (two cars side by side in their lanes do not)."""
     dt = 0.25
     t = np.arange(0.0, cfg.junction_horizon + 1e-9, dt)
     vv = np.minimum(np.maximum(v, 0.0) + cfg.junction_go_acc * t, max(v0, 1.0))
@@ -89,6 +120,7 @@ def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e
         return True
     ss, te = ss[mask], t[mask]
     ep = plan.points(path, ss)
+    eh = headings(plan.points(path, np.append(ss, ss[-1] + 1.0)), 0.0)[:-1]
     ego = snap.ego
     R = cfg.junction_actor_range
     cand = []
@@ -117,7 +149,7 @@ def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e
             d = float(np.dot(p_x - op[k], f_x))
             vf = a.speed
             if d > -3.0:
-                if d - EGO_L < vf * 1.2 + 4.0:
+                if d - EGO_L < vf * cfg.lane_change_follower_time_gap + 4.0:
                     return False
                 s_star = HW["s0"] + vf * HW["T"] + vf * (vf - v_x) / (2 * np.sqrt(HW["a"] * HW["b"]))
                 if -HW["a"] * (max(s_star, 0.0) / max(d, 0.1)) ** 2 < -cfg.lane_change_follower_brake:
@@ -125,8 +157,8 @@ def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e
                 continue
         if not in_box.any():
             continue
-        d = np.linalg.norm(ep[in_box][:, None, :] - op[None, :, :], axis=2)  # (Te, T)
-        close = d < 2 * cfg.junction_radius + 1.5
+        d = circle_gap(ep[in_box], eh[in_box], op, headings(op, a.heading))  # (Te, T)
+        close = d < 2 * cfg.junction_radius + cfg.junction_close_margin
         if not close.any():
             continue
         ie, io = np.nonzero(close)
@@ -145,10 +177,10 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
     for g in gates:
         if s_e > g.s_out or g.state == "go":
             continue
-        # Wait with the centre short of the first conflict: at the line, or (on green at a
-        # light) in the box, rear past the line, short of the oncoming lanes.
+        # Wait with the centre short of the first conflict: in the box (rear past the line on
+        # green at a light, the front up to `creep` in elsewhere), short of the other lanes.
         stop_s = g.s_conflict - cfg.junction_wait_back + EGO_L / 2
-        stop_s = min(stop_s, g.s_in + EGO_L + 0.5) if g.signalised else min(stop_s, g.s_in - 0.5)
+        stop_s = min(stop_s, g.s_in + (EGO_L + 0.5 if g.signalised else cfg.junction_creep))
         if front > stop_s + 1.0 and g.state != "wait":
             continue
         if front < g.s_in - cfg.junction_check_dist:

@@ -30,6 +30,38 @@ def test_ctrv_straight_and_circle():
     assert np.allclose(p[0, 0], [0.0, 2 * v / w], atol=1e-9) and h[0, 0] == pytest.approx(np.pi)
 
 
+def test_ctrv_brakes_to_a_stop_along_its_arc():
+    t = np.array([0.0, 1.0, 2.0, 4.0])
+    # 10 m/s braking at 5 m/s2: 7.5 m after 1 s, stands after 10 m (2 s) and stays there.
+    p, h = fc.ctrv([[0.0, 0.0]], [0.0], [10.0], [0.0], t, acc=[-5.0])
+    assert np.allclose(p[0, :, 0], [0.0, 7.5, 10.0, 10.0]) and np.allclose(p[0, :, 1], 0.0)
+    # Positive accelerations are not extrapolated: constant speed.
+    p2, _ = fc.ctrv([[0.0, 0.0]], [0.0], [10.0], [0.0], t, acc=[2.0])
+    assert np.allclose(p2[0, :, 0], 10.0 * t)
+    # Braking on a circle stays on it: the heading turns by the arc driven over the radius.
+    w, v = 0.5, 4.0
+    p3, h3 = fc.ctrv([[0.0, 0.0]], [0.0], [v], [w], np.array([10.0]), acc=[-1.0])
+    arc = v * v / 2.0
+    assert h3[0, 0] == pytest.approx(arc * w / v)
+    assert np.linalg.norm(p3[0, 0] - [0.0, v / w]) == pytest.approx(v / w)
+
+
+def test_a_braking_car_is_forecast_to_stop_short_of_the_ego(cfg):
+    """An oncoming car braking hard is forecast to stand before it reaches the ego's path; at
+    constant speed the same car would meet the ego."""
+    snap = snapshot_of("ParkingCutIn")
+    plan = RoutePlan(cfg, snap)
+    s_e = plan.locate(snap.ego.position, 0.0)
+    p = plan.base[plan.index(s_e + 30.0)]
+    h = float(np.arctan2(plan.fwd[30, 1], plan.fwd[30, 0])) + np.pi
+    for ax, hits in ((0.0, True), (-6.0, False)):
+        car = actor(*p, heading=h, speed=10.0, ax=ax)
+        s2 = dataclasses.replace(snap, actors=(car,))
+        acts = fc.actors_near(s2, s2.ego.position, 60.0)
+        t_hit, _ = fc.first_overlap(cfg, plan, acts, s2.ego, plan.base, s_e, 2.0, 2.5)
+        assert (t_hit is not None) == hits
+
+
 def test_lane_following_keeps_the_lane_and_stops_at_a_red_line():
     snap = snapshot_of("VanillaSignalizedTurnEncounterRedLight", {"turn": "left"})
     tl = snap.lights[0]

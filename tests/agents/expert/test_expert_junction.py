@@ -4,6 +4,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 from conftest import snapshot_of
 from test_expert_forecast import actor
 
@@ -67,3 +68,36 @@ def test_gate_limit_stops_short_of_the_conflict(cfg):
     assert jc.gate_limits(cfg, plan, snap, [gate], lambda s: False, plan.base, s_e, 5.0, 8.0) == []
     # A stop sign not yet served: the sign's own line holds the ego, not the gate.
     assert jc.gate_limits(cfg, plan, snap, [gate], lambda s: True, plan.base, s_e, 5.0, 8.0) == []
+
+
+def test_circle_gap_side_by_side_and_crossing():
+    """Two cars side by side in adjacent lanes are a lane width apart; a car across the other's
+    path is closer than two circle radii."""
+    t = np.arange(3)
+    a = np.stack([2.0 * t, np.zeros(3)], 1)
+    b = np.stack([2.0 * t, np.full(3, LANE_WIDTH)], 1)
+    d = jc.circle_gap(a, np.zeros(3), b, np.zeros(3))
+    assert d.shape == (3, 3) and np.min(d) == pytest.approx(LANE_WIDTH)
+    across = np.array([[2.0, 1.0]])
+    d2 = jc.circle_gap(a, np.zeros(3), across, np.array([np.pi / 2]))
+    assert d2[1, 0] < 1.0
+    # Headings come from the steps, the last one held where the car stands.
+    h = jc.headings(np.array([[0.0, 0.0], [0.0, 1.0], [0.0, 1.0]]), 0.3)
+    assert np.allclose(h, np.pi / 2)
+    assert np.allclose(jc.headings(np.zeros((3, 2)), 0.3), 0.3)
+
+
+def test_a_car_in_the_lane_beside_the_waiting_point_does_not_hold_the_ego(cfg):
+    """A car driving past in the lane beside the ego's (the oncoming lane of a left turn) is no
+    conflict while the ego still waits beside it; one crossing the ego's path is."""
+    snap, plan, gate = _setup(cfg)
+    s_e = gate.s_in - 3.0
+    back = -plan.fwd[plan.index(s_e)]
+    p_e = plan.base[plan.index(s_e)]
+    # Beside the ego, driving away from the junction the way the ego came.
+    side = p_e - LANE_WIDTH * plan.right[plan.index(s_e)] + 2.0 * back
+    h = float(np.arctan2(back[1], back[0]))
+    li = snap.road.closest_lane(side, h)
+    car = actor(*side, heading=h, speed=8.0, lane=li)
+    busy = dataclasses.replace(snap, actors=(car,))
+    assert jc.junction_clear(cfg, plan, busy, plan.base, s_e, 0.0, 8.0, gate.s_out)

@@ -66,3 +66,30 @@ def test_shifts_ramp_in_and_out(cfg):
     assert sh[plan.index(19.0)] == 0.0 and sh[plan.index(25.0)] == pytest.approx(-1.75)
     assert np.allclose(sh[plan.index(30.0):plan.index(50.0) + 1], -3.5)
     assert sh[plan.index(55.0)] == pytest.approx(-1.75) and sh[plan.index(61.0)] == 0.0
+
+
+def test_oncoming_car_that_can_stop_short_of_the_zone_lets_the_ego_pass(cfg):
+    """The pass through the oncoming lane: a car too close to arrive after the ego is back in
+    its lane still lets it go where, reacting and braking comfortably, it stands short of the
+    zone's end; closer, it does not."""
+    snap = snapshot_of("AccidentTwoWays")
+    plan = RoutePlan(cfg, snap)
+    lp = lt.LateralPlanner(cfg, plan)
+    s_e = plan.locate(snap.ego.position, 0.0)
+    zone_end = s_e + 40.0
+    f = plan.fwd[plan.index(zone_end)]
+    p_end = plan.base[plan.index(zone_end)] - lt.LANE_SHIFT * plan.right[plan.index(zone_end)]
+    h = float(np.arctan2(-f[1], -f[0]))
+    v = 12.0
+    stop = lt.oncoming_stop(cfg, v)
+    assert stop == pytest.approx(v * cfg.overtake_oncoming_reaction + v * v / (2 * cfg.overtake_oncoming_decel))
+
+    def clear(d_end):
+        car = actor(*(p_end + d_end * f), heading=h, speed=v)
+        return lp._oncoming_clear(dataclasses.replace(snap, actors=(car,)), s_e, 0.0, 12.0, zone_end)
+
+    assert clear(stop + cfg.overtake_oncoming_gap + 2.0)
+    assert not clear(stop + cfg.overtake_oncoming_gap - 2.0)
+    # Standing in the zone: never.
+    car = actor(*(p_end - 5.0 * f), heading=h, speed=0.0)
+    assert not lp._oncoming_clear(dataclasses.replace(snap, actors=(car,)), s_e, 0.0, 12.0, zone_end)
