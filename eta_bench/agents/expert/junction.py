@@ -5,11 +5,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eta_bench.agents.expert.config import EGO_L, HW, VEHICLE_KINDS, ExpertConfig
+from eta_bench.agents.expert.config import EGO_L, VEHICLE_KINDS, ExpertConfig
 from eta_bench.agents.expert.forecast import follow_lane
 from eta_bench.agents.expert.route import RoutePlan
 from eta_bench.sim import roads
 from eta_bench.sim.snapshot import Snapshot
+
+MERGE_GAP = 2.0  # [m] bumper gap a merge leaves the new follower at least
+STANDING = 0.3  # [m/s]
 
 
 @dataclass
@@ -144,15 +147,17 @@ def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e
         op, lanes = follow_lane(snap, a, t)  # Shape: (T, 2)
         if exit_lane[:2] in {tuple(li)[:2] for li in lanes if li is not None}:
             # Same exit as the ego: a merge. The other, behind the ego's exit point when
-            # the ego gets there, must keep a time gap without hard braking.
+            # the ego gets there, must keep a time gap, and match the ego's speed braking at
+            # most follower_brake before it comes within MERGE_GAP of the ego's rear.
             k = min(int(round(t_x / dt)), len(t) - 1)
             d = float(np.dot(p_x - op[k], f_x))
             vf = a.speed
             if d > -3.0:
-                if d - EGO_L < vf * cfg.lane_change_follower_time_gap + 4.0:
+                gap = d - (EGO_L + a.length) / 2
+                if gap < vf * cfg.lane_change_follower_time_gap + MERGE_GAP:
                     return False
-                s_star = HW["s0"] + vf * HW["T"] + vf * (vf - v_x) / (2 * np.sqrt(HW["a"] * HW["b"]))
-                if -HW["a"] * (max(s_star, 0.0) / max(d, 0.1)) ** 2 < -cfg.lane_change_follower_brake:
+                closing = max(vf - v_x, 0.0)
+                if closing ** 2 / (2 * max(gap - MERGE_GAP, 0.1)) > cfg.lane_change_follower_brake:
                     return False
                 continue
         if not in_box.any():
@@ -175,6 +180,8 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
     out = []
     front = s_e + EGO_L / 2
     for g in gates:
+        if g.state == "go" and v < STANDING and front < g.s_conflict + EGO_L / 2:
+            g.state = "wait"  # stopped short of the conflict after all (the box forecast): ask again
         if s_e > g.s_out or g.state == "go":
             continue
         # Wait with the centre short of the first conflict: in the box (rear past the line on
