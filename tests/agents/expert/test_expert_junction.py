@@ -101,3 +101,15 @@ def test_a_car_in_the_lane_beside_the_waiting_point_does_not_hold_the_ego(cfg):
     car = actor(*side, heading=h, speed=8.0, lane=li)
     busy = dataclasses.replace(snap, actors=(car,))
     assert jc.junction_clear(cfg, plan, busy, plan.base, s_e, 0.0, 8.0, gate.s_out)
+
+
+def test_a_committed_gate_is_asked_again_once_the_ego_stands_short_of_the_conflict(cfg):
+    snap, plan, gate = _setup(cfg)
+    gate.state = "go"
+    s_e = gate.s_in - 3.0
+    # Rolling on: the commitment holds.
+    jc.gate_limits(cfg, plan, snap, [gate], lambda s: False, plan.base, s_e, 5.0, 8.0)
+    assert gate.state == "go"
+    # Standing short of the conflict (the box forecast stopped it): the gate asks again.
+    jc.gate_limits(cfg, plan, snap, [gate], lambda s: False, plan.base, s_e, 0.0, 8.0)
+    assert gate.state == "wait"
