@@ -171,6 +171,7 @@ class LateralPlanner:
         self.v_align: float | None = None
         self.lean: tuple[float, float] | None = None  # (route s [m], offset [m]) of a deferred pass
         self.shift_own = np.zeros(plan.P)  # the shift without the lean
+        self.show_to = False  # an oncoming car would let the ego pass once it brakes for it
 
     def update(self, snap: Snapshot, acts: Actors, s_e, v, v_nom) -> np.ndarray:
         """Plan this tick's lateral moves; returns the shifted path (Shape: (P, 2))."""
@@ -362,6 +363,14 @@ class LateralPlanner:
         zone_end = s1 + rp
         if self._oncoming_clear(snap, s_e, v, v_nom, zone_end):
             self.shifts.append(Shift(s0, rp, s1, rp, -LANE_SHIFT, "overtake"))
+        elif self.show_to and s_a - s_e < cfg.idm_obstacle_s0 + EGO_L + 2 * cfg.lane_change_ramp_min:
+            # An oncoming car that could still stop short of the zone but does not brake: lean
+            # towards its lane (highway-env's traffic takes a car within lane width / 2 + 1 m of
+            # its lane for a leader), so that it sees the ego and brakes.
+            if self.lean is None:
+                self.lean = (s_e + 1.0, -cfg.lane_change_nudge)
+        else:
+            self.lean = None
 
     def _maybe_abort(self, snap, acts, sh: Shift, s_e, v, v_nom) -> None:
         """A pass through the oncoming lane that an oncoming vehicle now blocks (one that came
@@ -392,8 +401,11 @@ class LateralPlanner:
         """The ego's time to cover the zone (plus zone_extra) against each oncoming vehicle's
         time to the zone's end, with a margin growing with its speed. Only vehicles there now
         count: one that enters the map at the oncoming lane's start after the ego committed is
-        not foreseen."""
+        not foreseen. A vehicle that fails the time test but brakes already and can stop short of
+        the zone (oncoming_stop) lets the ego go; one that could but does not brake yet sets
+        show_to (the ego leans to be seen)."""
         cfg, plan = self.cfg, self.plan
+        self.show_to, show = False, False
         v_go = max(v, 1.0)
         dist = zone_end - s_e + (cfg.overtake_zone_extra if extra is None else extra)
         t_acc = max(v_nom - v_go, 0.0) / cfg.idm_acc
@@ -417,7 +429,13 @@ class LateralPlanner:
             if t_o >= t_ego + cfg.overtake_time_margin + cfg.overtake_time_margin_per_mps * a.speed:
                 continue  # it reaches the zone's end after the ego is back in its lane
             if d_end > oncoming_stop(cfg, a.speed) + cfg.overtake_oncoming_gap:
-                continue  # it sees the ego in its lane early enough to stop short of the zone
+                if a.brake_lights:
+                    continue  # it brakes already and can stop short of the zone
+                show = True
+                continue
+            return False
+        if show:
+            self.show_to = True
             return False
         return True
 

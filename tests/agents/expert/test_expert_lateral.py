@@ -70,8 +70,8 @@ def test_shifts_ramp_in_and_out(cfg):
 
 def test_oncoming_car_that_can_stop_short_of_the_zone_lets_the_ego_pass(cfg):
     """The pass through the oncoming lane: a car too close to arrive after the ego is back in
-    its lane still lets it go where, reacting and braking comfortably, it stands short of the
-    zone's end; closer, it does not."""
+    its lane, braking already, still lets it go where, reacting and braking comfortably, it
+    stands short of the zone's end; closer, or not braking, it does not."""
     snap = snapshot_of("AccidentTwoWays")
     plan = RoutePlan(cfg, snap)
     lp = lt.LateralPlanner(cfg, plan)
@@ -84,12 +84,15 @@ def test_oncoming_car_that_can_stop_short_of_the_zone_lets_the_ego_pass(cfg):
     stop = lt.oncoming_stop(cfg, v)
     assert stop == pytest.approx(v * cfg.overtake_oncoming_reaction + v * v / (2 * cfg.overtake_oncoming_decel))
 
-    def clear(d_end):
-        car = actor(*(p_end + d_end * f), heading=h, speed=v)
+    def clear(d_end, brake=True):
+        car = actor(*(p_end + d_end * f), heading=h, speed=v, brake=brake)
         return lp._oncoming_clear(dataclasses.replace(snap, actors=(car,)), s_e, 0.0, 12.0, zone_end)
 
     assert clear(stop + cfg.overtake_oncoming_gap + 2.0)
     assert not clear(stop + cfg.overtake_oncoming_gap - 2.0)
+    # Not braking (it may not have seen the ego): not yet, but the ego is to show itself.
+    assert not clear(stop + cfg.overtake_oncoming_gap + 2.0, brake=False) and lp.show_to
+    assert not clear(stop + cfg.overtake_oncoming_gap - 2.0, brake=False) and not lp.show_to
     # Standing in the zone: never.
     car = actor(*(p_end - 5.0 * f), heading=h, speed=0.0)
     assert not lp._oncoming_clear(dataclasses.replace(snap, actors=(car,)), s_e, 0.0, 12.0, zone_end)
