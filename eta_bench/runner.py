@@ -711,13 +711,18 @@ def iter_ray(tasks, cfg: RunConfig, agent_name: str):
                     yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED,
                                                 "Ray task exceeded the wall-clock limit")
     finally:
-        for actor in free:
-            try:
-                ray.get(actor.close.remote(), timeout=30)
-            except Exception:
-                pass
-        for actor in free + [v[0] for v in running.values()]:
-            ray.kill(actor)
+        _release(ray, free, [v[0] for v in running.values()])
+
+
+def _release(ray, free: list, busy: list) -> None:
+    """Close the idle Ray actors (30 s each at most), then kill every actor, busy ones too."""
+    for actor in free:
+        try:
+            ray.get(actor.close.remote(), timeout=30)
+        except Exception:
+            pass
+    for actor in free + busy:
+        ray.kill(actor)
 
 
 RAY_CHUNK_BATCHES = 2  # a Ray task of a batched run holds this many batches of routes
@@ -761,13 +766,7 @@ def _iter_ray_batched(ray, actor_cls, tasks, cfg: RunConfig, agent_name: str):
                         yield route, k, _failed_log(route, k, agent_name, Termination.AGENT_CRASHED,
                                                     "Ray task exceeded the wall-clock limit")
     finally:
-        for actor in free:
-            try:
-                ray.get(actor.close.remote(), timeout=30)
-            except Exception:
-                pass
-        for actor in free + [v[0] for v in running.values()]:
-            ray.kill(actor)
+        _release(ray, free, [v[0] for v in running.values()])
 
 
 # --- the run ------------------------------------------------------------------------------------
