@@ -43,24 +43,82 @@ SPAWN_CLEAR = 8.0  # [m] a spawn needs this much room around its point
 CONNECT_TOL = 1.0  # [m] lane end to lane start for two lanes to be one chain
 
 
+# Giving way in a junction (Traffic Manager's collision stage).
+YIELD_REACH, YIELD_REACH_RATE = 15.0, 2.5  # [m], [s] a car looks this far along its path
+YIELD_MARGIN = 0.3  # [m] a crossing car's box within the two half widths + this is in the path
+YIELD_DECEL = 6.0  # [m/s2] a car that would need harder braking to stop short goes on
+YIELD_S0, YIELD_TAU = 2.0, 1.0  # [m], [s] bumper gap and headway kept to a crossing car
+CROSSING = np.radians(45)  # heading difference from which a car is crossing, not leading
+
+
+def _path_lanes(car) -> list:
+    """The lanes a car will drive, from its current one: its route (traffic) or `path_lanes`
+    (the ego's route lanes), else its current lane alone."""
+    li = car.lane_index
+    for path in (getattr(car, "route", None), getattr(car, "path_lanes", None)):
+        if path and li in path:
+            return list(path[path.index(li):])
+    return [li] if li is not None else []
+
+
+def _box_points(car) -> np.ndarray:
+    """A 5 x 3 grid over a car's box, corners included. Shape: (15, 2)."""
+    c, s = np.cos(car.heading), np.sin(car.heading)
+    f, r = np.array([c, s]), np.array([-s, c])
+    u = np.linspace(-0.5, 0.5, 5)[:, None, None] * car.LENGTH * f
+    v = np.linspace(-0.5, 0.5, 3)[None, :, None] * car.WIDTH * r
+    return (np.asarray(car.position, dtype=float) + u + v).reshape(-1, 2)
+
+
+def path_gap(car, other, reach: float) -> float | None:
+    """Distance [m] along `car`'s path from its front bumper to the first point of `other`'s
+    box inside its corridor (its path's centre line +- half its width + YIELD_MARGIN), looking
+    `reach` m ahead; None if the box is not in it. Negative: the box is already beside the
+    front bumper."""
+    from eta_bench.sim.world import _lane_coords
+
+    net = car.road.network
+    pts = _box_points(other)
+    half = car.WIDTH / 2 + YIELD_MARGIN
+    best, offset = None, 0.0
+    for k, li in enumerate(_path_lanes(car)):
+        ln = net.get_lane(li)
+        s0 = float(ln.local_coordinates(car.position)[0]) if k == 0 else 0.0
+        s, r = _lane_coords(ln, pts)
+        hit = (np.abs(r) < half) & (s >= s0) & (s <= ln.length)
+        if hit.any():
+            d = offset + float(s[hit].min()) - s0
+            best = d if best is None else min(best, d)
+        offset += ln.length - s0
+        if offset > reach:
+            break
+    if best is None or best > reach + car.LENGTH / 2:
+        return None
+    return best - car.LENGTH / 2
+
+
 class _Manners(ac.TrafficCar):
-    """Junction manners for background and flow cars: no crossing car as a leader, and a
-    scrape does not freeze them (highway-env freezes a crashed car for good; traffic that
-    touched another car drives on once the contact's push has separated them, else one
-    scrape blocks a junction)."""
+    """Junction manners for background and flow cars: only a car in its path and heading its way
+    leads it, it gives way to a car crossing its path in a junction, and a scrape does not
+    freeze it (highway-env freezes a crashed car for good; traffic that touched another car
+    drives on once the contact's push has separated them, else one scrape blocks a junction).
+
+    Giving way stands in for Traffic Manager's collision stage, which brakes for a vehicle whose
+    box lies in the path ahead: a crossing car (heading 45 degrees or more off) whose box is in
+    this car's corridor within YIELD_REACH + YIELD_REACH_RATE x speed, on a path that enters a
+    junction there, is a standing point to stop short of, unless this car cannot stop short of
+    it at YIELD_DECEL (it is at the conflict already: it goes on), or this car's box is in the
+    other's path too and nearer its conflict than the other's (the one further from the conflict
+    waits: two crossing cars never wait for each other)."""
 
     connectors: frozenset = frozenset()  # the junction lanes of the world, set at spawn
 
-    def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
-        if ego_vehicle is self and front_vehicle is not None and not self._leads(front_vehicle):
-            front_vehicle = None
-        return super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
-
-    def _leads(self, other) -> bool:
+    def leads(self, other) -> bool:
         """In a junction, highway-env's lane test takes a car on a crossing or diverging
         connector for a leader (within a lane width of the arc), and two such cars wait for
         each other for good. There, only a car in this car's path (laterally within the two
-        half widths) and heading its way (within 45 degrees) leads it."""
+        half widths) and heading its way (within 45 degrees) leads it; a crossing car is given
+        way to instead (`act`)."""
         if self.road is not None and other in self.road.objects and self.lane is not None:
             # A prop (cone, sign, debris) beside the lane is no leader: highway-env's lane test
             # reaches 1 m past the lane's edge, so a cone line at the next lane's edge would
@@ -71,13 +129,68 @@ class _Manners(ac.TrafficCar):
         if lane == self.lane_index or (self.lane_index not in self.connectors
                                        and lane not in self.connectors):
             return True
-        dh = abs((other.heading - self.heading + np.pi) % (2 * np.pi) - np.pi)
         lat = abs(self.lane.local_coordinates(other.position)[1]) if self.lane is not None else 0.0
-        return dh < np.radians(45) and lat < (self.WIDTH + other.WIDTH) / 2 + 0.3
+        return _heading_gap(self, other) < CROSSING and lat < (self.WIDTH + other.WIDTH) / 2 + 0.3
 
     def act(self, action=None):
         self.crashed = False
         super().act(action)
+        if self.crashed or self.road is None or not self.connectors:
+            return
+        acc = self._give_way()
+        if acc is not None:
+            self.action["acceleration"] = float(np.clip(
+                min(self.action["acceleration"], acc), -self.ACC_MAX, self.ACC_MAX))
+
+    def _give_way(self) -> float | None:
+        """IDM's braking towards the nearest crossing car to give way to, or None."""
+        v = max(float(self.speed), 0.0)
+        reach = YIELD_REACH + YIELD_REACH_RATE * v
+        if not self._junction_ahead(reach):
+            return None
+        best = None
+        for other in self.road.vehicles:
+            if other is self or getattr(other, "lane_index", None) is None:
+                continue
+            d = other.position - self.position
+            if abs(d[0]) > reach + 10.0 or abs(d[1]) > reach + 10.0:
+                continue
+            if _heading_gap(self, other) < CROSSING:
+                continue
+            gap = path_gap(self, other, reach)
+            if gap is None or v * v > 2.0 * YIELD_DECEL * max(gap, 0.0):
+                continue  # not in the path, or at the conflict already: goes on
+            v_o = max(float(getattr(other, "speed", 0.0)), 0.0)
+            g_o = path_gap(other, self, YIELD_REACH + YIELD_REACH_RATE * v_o)
+            if g_o is not None and (g_o < gap or (g_o == gap and other.actor_id < self.actor_id)):
+                continue  # it is nearer its conflict with this car: it waits
+            along = float(np.dot(other.velocity, self.direction))
+            if best is None or gap < best[0]:
+                best = (gap, max(along, 0.0))
+        if best is None:
+            return None
+        gap, v_lead = best
+        ab = -self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN
+        d_star = YIELD_S0 + v * YIELD_TAU + v * (v - v_lead) / (2 * np.sqrt(ab))
+        return self.COMFORT_ACC_MAX * (1 - (max(d_star, YIELD_S0) / max(gap, 0.1)) ** 2)
+
+    def _junction_ahead(self, reach: float) -> bool:
+        """Does this car's path enter or run through a junction within `reach` [m]?"""
+        offset = 0.0
+        for k, li in enumerate(_path_lanes(self)):
+            if li in self.connectors:
+                return True
+            ln = self.road.network.get_lane(li)
+            s0 = float(ln.local_coordinates(self.position)[0]) if k == 0 else 0.0
+            offset += ln.length - s0
+            if offset > reach:
+                return False
+        return False
+
+
+def _heading_gap(a, b) -> float:
+    """Absolute heading difference [rad] of two actors, in [0, pi]."""
+    return abs((b.heading - a.heading + np.pi) % (2 * np.pi) - np.pi)
 
 
 class BackgroundCar(_Manners):
@@ -110,9 +223,12 @@ class BackgroundCar(_Manners):
 
 
 class FlowCar(_Manners):
-    """A flow's car. In a distance-form flow (Bench2Drive's ActorFlow) it keeps the flow's
-    constant speed behind the cars of its own flow (they all drive at that speed), and brakes,
-    as IDM, only for anything else ahead (the ego, a car of another flow)."""
+    """A flow's car. In a distance-form flow (Bench2Drive's ActorFlow, constant speed) the cars
+    of its own flow keep the spacing they were spawned at while they all drive at the flow's
+    speed: behind one of them it brakes as IDM without the time headway (the gap it wants is
+    DISTANCE_WANTED plus the braking term of the speed difference), and never speeds up for it.
+    So the flow is not slowed by its own spacing, and a queue behind a stopped car keeps IDM's
+    standstill gap. Anything else ahead (the ego, a car of another flow) it follows as IDM."""
 
     flow = None  # the Flow it belongs to
 
@@ -120,7 +236,14 @@ class FlowCar(_Manners):
         if ego_vehicle is self and front_vehicle is not None and self.flow is not None and \
                 self.flow.source_dist_interval is not None and \
                 getattr(front_vehicle, "flow", None) is self.flow:
-            front_vehicle = None
+            free = super().acceleration(ego_vehicle, None, rear_vehicle)
+            d = self.lane_distance_to(front_vehicle)
+            v = max(float(self.speed), 0.0)
+            dv = float(np.dot(self.velocity - front_vehicle.velocity, self.direction))
+            ab = -self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN
+            d_star = self.DISTANCE_WANTED + v * dv / (2 * np.sqrt(ab))
+            follow = self.COMFORT_ACC_MAX * (1 - (max(d_star, 0.0) / max(d, 0.1)) ** 2)
+            return min(free, follow)
         return super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
 
 

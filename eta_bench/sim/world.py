@@ -200,6 +200,8 @@ class _Road(Road):
     two-way road "b"->"a" both follows and precedes "a"->"b", so every oncoming car would take
     the cars in the other direction for its leader. And a connected lane, or an arc, counts a
     car only between its ends (an arc's local coordinates extrapolate the circle beyond them).
+    A car with a `leads(other)` test gets the nearest car ahead that passes it for its front
+    vehicle, not just the nearest one.
 
     The neighbour search and the collision pass are highway-env's, vectorised over all
     vehicles with numpy (their per-pair Python loops make a tick cost grow with the square of
@@ -274,9 +276,18 @@ class _Road(Road):
             free &= ~m
         v_front = v_rear = None
         fr = np.flatnonzero(sv >= s)
-        if len(fr):
+        leads = getattr(vehicle, "leads", None)
+        if len(fr) and leads is None:
             best = sv[fr].min()
             v_front = actors[int(fr[sv[fr] == best][-1])]  # the loop kept the last of equals
+        elif len(fr):
+            # The nearest car ahead that this car takes for a leader (a cone beside its lane is
+            # none); the ones behind a rejected car are still seen. Nearest first, the last of
+            # equals first, as the loop keeps it.
+            for k in fr[np.lexsort((-fr, sv[fr]))]:
+                if leads(actors[int(k)]):
+                    v_front = actors[int(k)]
+                    break
         re = np.flatnonzero(sv < s)
         if len(re):
             best = sv[re].max()
@@ -362,6 +373,7 @@ class World:
         i = int(np.clip(s / RoutePath.SPACING, 0, len(self.route.forward) - 1))
         f = self.route.forward[i]
         self.ego = ac.EgoVehicle(self.road, pos, float(np.arctan2(f[1], f[0])), speed)
+        self.ego.path_lanes = [leg.lane for leg in self.route.legs]  # for traffic giving way
         self.road.vehicles.insert(0, self.ego)
         return self.ego
 

@@ -321,6 +321,7 @@ def _loop_neighbours(road, vehicle, lane_index):
             prev = to_dict[_from][min(_id, len(to_dict[_from]) - 1)]
             offsets.append((prev, -prev.length))
     s_front = s_rear = v_front = v_rear = None
+    leads = getattr(vehicle, "leads", None)
     for v in road.vehicles + road.objects:
         if v is vehicle:
             continue
@@ -331,7 +332,7 @@ def _loop_neighbours(road, vehicle, lane_index):
             if (off != 0.0 or isinstance(ln, CircularLane)) and not 0.0 <= s_v <= ln.length:
                 continue
             s_v += off
-            if s <= s_v and (s_front is None or s_v <= s_front):
+            if s <= s_v and (s_front is None or s_v <= s_front) and (leads is None or leads(v)):
                 s_front, v_front = s_v, v
             if s_v < s and (s_rear is None or s_v > s_rear):
                 s_rear, v_rear = s_v, v

@@ -94,17 +94,16 @@ def _warning(w: World, lane, s: float) -> None:
 
 class OncomingCar(ac.TrafficCar):
     """A flow car that does not take a prop beside its lane for a leader: highway-env's IDM
-    counts anything within a metre of the lane's edge (cones 0.425 W left in the ego's lane)."""
+    counts anything within a metre of the lane's edge (cones 0.425 W left in the ego's lane).
+    The cars and props behind such a prop it still sees (`leads` filters the neighbour search):
+    it brakes for the ego standing in its lane beyond a cone, as CARLA's traffic does."""
 
     def _ignores(self, prop) -> bool:
         lat = self.lane.local_coordinates(prop.position)[1]
         return abs(lat) > self.lane.width_at(0) / 2
 
-    def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
-        if ego_vehicle is self and isinstance(front_vehicle, ac.StaticProp) and self._ignores(
-                front_vehicle):
-            front_vehicle = None
-        return super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
+    def leads(self, other) -> bool:
+        return not (isinstance(other, ac.StaticProp) and self._ignores(other))
 
 
 def _oncoming_car(world: World, lane, s: float, speed: float, cls=OncomingCar, lateral=0.0):
