@@ -48,24 +48,31 @@ YIELD_REACH, YIELD_REACH_RATE = 15.0, 2.5  # [m], [s] a car looks this far along
 YIELD_MARGIN = 0.3  # [m] a crossing car's box within the two half widths + this is in the path
 YIELD_DECEL = 6.0  # [m/s2] a car that would need harder braking to stop short goes on
 YIELD_S0, YIELD_TAU = 2.0, 1.0  # [m], [s] bumper gap and headway kept to a crossing car
+FLOW_TIME_WANTED = 0.0  # [s] a distance-form flow's car behind one of its own flow at speed
+FLOW_SLOW = 2.0  # [m/s] ... up to IDM's headway behind one this much below the flow's speed
 CROSSING = np.radians(45)  # heading difference from which a car is crossing, not leading
 
 
 def _path_lanes(car) -> list:
-    """The lanes a car will drive, from its current one: its route (traffic) or `path_lanes`
-    (the ego's route lanes), else its current lane alone."""
+    """The lanes a car will drive, from its current one: its route (traffic; highway-env drops
+    a lane from it at that lane's end) or `path_lanes` (the ego's route lanes), else its
+    current lane alone."""
     li = car.lane_index
+    if li is None:
+        return []
     for path in (getattr(car, "route", None), getattr(car, "path_lanes", None)):
         if path and li in path:
             return list(path[path.index(li):])
-    return [li] if li is not None else []
+        if path and path[0][0] == li[1]:
+            return [li] + list(path)
+    return [li]
 
 
 def _box_points(car) -> np.ndarray:
-    """A 5 x 3 grid over a car's box, corners included. Shape: (15, 2)."""
+    """A 7 x 3 grid over a car's box, corners included. Shape: (21, 2)."""
     c, s = np.cos(car.heading), np.sin(car.heading)
     f, r = np.array([c, s]), np.array([-s, c])
-    u = np.linspace(-0.5, 0.5, 5)[:, None, None] * car.LENGTH * f
+    u = np.linspace(-0.5, 0.5, 7)[:, None, None] * car.LENGTH * f
     v = np.linspace(-0.5, 0.5, 3)[None, :, None] * car.WIDTH * r
     return (np.asarray(car.position, dtype=float) + u + v).reshape(-1, 2)
 
@@ -107,11 +114,13 @@ class _Manners(ac.TrafficCar):
     box lies in the path ahead: a crossing car (heading 45 degrees or more off) whose box is in
     this car's corridor within YIELD_REACH + YIELD_REACH_RATE x speed, on a path that enters a
     junction there, is a standing point to stop short of, unless this car cannot stop short of
-    it at YIELD_DECEL (it is at the conflict already: it goes on), or this car's box is in the
+    it at YIELD_DECEL (it is at the conflict already: it goes on; a car braking for it
+    already brakes on), or this car's box is in the
     other's path too and nearer its conflict than the other's (the one further from the conflict
     waits: two crossing cars never wait for each other)."""
 
     connectors: frozenset = frozenset()  # the junction lanes of the world, set at spawn
+    _giving_way = None  # the crossing car it brakes for
 
     def leads(self, other) -> bool:
         """In a junction, highway-env's lane test takes a car on a crossing or diverging
@@ -158,18 +167,21 @@ class _Manners(ac.TrafficCar):
             if _heading_gap(self, other) < CROSSING:
                 continue
             gap = path_gap(self, other, reach)
-            if gap is None or v * v > 2.0 * YIELD_DECEL * max(gap, 0.0):
-                continue  # not in the path, or at the conflict already: goes on
+            if gap is None:
+                continue
+            if other is not self._giving_way and v * v > 2.0 * YIELD_DECEL * max(gap, 0.0):
+                continue  # at the conflict already: goes on (once braking, it stops)
             v_o = max(float(getattr(other, "speed", 0.0)), 0.0)
             g_o = path_gap(other, self, YIELD_REACH + YIELD_REACH_RATE * v_o)
-            if g_o is not None and (g_o < gap or (g_o == gap and other.actor_id < self.actor_id)):
-                continue  # it is nearer its conflict with this car: it waits
+            if g_o is not None and (g_o > gap or (g_o == gap and other.actor_id > self.actor_id)):
+                continue  # this car is nearer their conflict: it goes on, the other waits
             along = float(np.dot(other.velocity, self.direction))
             if best is None or gap < best[0]:
-                best = (gap, max(along, 0.0))
+                best = (gap, max(along, 0.0), other)
+        self._giving_way = None if best is None else best[2]
         if best is None:
             return None
-        gap, v_lead = best
+        gap, v_lead, _ = best
         ab = -self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN
         d_star = YIELD_S0 + v * YIELD_TAU + v * (v - v_lead) / (2 * np.sqrt(ab))
         return self.COMFORT_ACC_MAX * (1 - (max(d_star, YIELD_S0) / max(gap, 0.1)) ** 2)
@@ -225,10 +237,12 @@ class BackgroundCar(_Manners):
 class FlowCar(_Manners):
     """A flow's car. In a distance-form flow (Bench2Drive's ActorFlow, constant speed) the cars
     of its own flow keep the spacing they were spawned at while they all drive at the flow's
-    speed: behind one of them it brakes as IDM without the time headway (the gap it wants is
-    DISTANCE_WANTED plus the braking term of the speed difference), and never speeds up for it.
-    So the flow is not slowed by its own spacing, and a queue behind a stopped car keeps IDM's
-    standstill gap. Anything else ahead (the ego, a car of another flow) it follows as IDM."""
+    speed: behind one of them it brakes as IDM without a time headway (FLOW_TIME_WANTED),
+    which grows to IDM's as that car falls FLOW_SLOW below the flow's speed, and it never speeds
+    up for it (the lower of the free-road and the following acceleration). So the flow is not
+    slowed by its own spacing (IDM's 1.5 s would slow a flow spaced 15 m at 9 m/s), and a
+    queue behind a stopped car keeps IDM's standstill gap (DISTANCE_WANTED centre to centre).
+    Anything else ahead (the ego, a car of another flow) it follows as IDM."""
 
     flow = None  # the Flow it belongs to
 
@@ -241,7 +255,10 @@ class FlowCar(_Manners):
             v = max(float(self.speed), 0.0)
             dv = float(np.dot(self.velocity - front_vehicle.velocity, self.direction))
             ab = -self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN
-            d_star = self.DISTANCE_WANTED + v * dv / (2 * np.sqrt(ab))
+            # The headway grows to IDM's as the leader falls below the flow's speed.
+            slow = float(np.clip((self.flow.speed - front_vehicle.speed) / FLOW_SLOW, 0.0, 1.0))
+            tau = FLOW_TIME_WANTED + (self.TIME_WANTED - FLOW_TIME_WANTED) * slow
+            d_star = self.DISTANCE_WANTED + v * tau + v * dv / (2 * np.sqrt(ab))
             follow = self.COMFORT_ACC_MAX * (1 - (max(d_star, 0.0) / max(d, 0.1)) ** 2)
             return min(free, follow)
         return super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)

@@ -1,0 +1,233 @@
+"""Traffic's manners on small hand-built scenes: what a car takes for a leader, giving way to a
+car crossing its path in a junction, a flow's spacing behind its own cars, an oncoming car
+behind a cone (Bench2Drive's traffic brakes for whatever is in its own path)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eta_bench.record import DT
+from eta_bench.scenarios.types.urban import _oncoming_car
+from eta_bench.sim import actors as ac
+from eta_bench.sim import roads
+from eta_bench.sim.env import EtaEnv
+from eta_bench.sim.traffic import YIELD_REACH, YIELD_REACH_RATE, FlowCar, path_gap
+from eta_bench.sim.world import Leg, RouteSpec, World
+
+L0, L1, BACK = ("a", "b", 0), ("a", "b", 1), ("b", "a", 0)
+W = roads.LANE_WIDTH
+
+
+def _env(build, seed: int = 0) -> EtaEnv:
+    env = EtaEnv(RouteSpec("t", "Test", seed=seed), lambda p, rng: build(rng))
+    env.reset(seed=seed)
+    return env
+
+
+def _run(env: EtaEnv, seconds: float, on_tick=None) -> None:
+    """The ego stands on the brake; `on_tick(env)` after each tick."""
+    for _ in range(int(seconds / DT)):
+        env.tick([-1.0, 0.0])
+        if on_tick is not None:
+            on_tick(env)
+
+
+def _bumper_gap(car, other) -> float:
+    """Distance [m] along the car's lane from its front bumper to the other's rear bumper
+    (both on the same lane)."""
+    return car.lane_distance_to(other) - (car.LENGTH + other.LENGTH) / 2
+
+
+# --- an oncoming car and a cone beside its lane ------------------------------------------------
+
+def _cone_scene(rng) -> World:
+    """The ego stands in the oncoming lane (x = 100, as if passing an obstacle); a cone stands
+    at that lane's edge 20 m before it (x = 120), seen from an oncoming car that comes at
+    13 m/s from 110 m away (x = 210)."""
+    w = World(roads.straight_road(300.0, 1, 1, speed_limit=13.9), rng)
+    w.background.enabled = False
+    w.set_route([Leg(L0, 80.0, 290.0)])
+    w.spawn_ego()
+    w.ego.position = np.array([100.0, -W], dtype=float)
+    w.add_prop_on_lane("cone", BACK, 300.0 - 120.0, -(W / 2 + 0.3))  # beside the lane
+    w.oncoming = _oncoming_car(w, BACK, 300.0 - 210.0, 13.0)  # x = 210
+    return w
+
+
+def test_an_oncoming_car_brakes_for_the_ego_beyond_a_cone_beside_its_lane():
+    env = _env(_cone_scene)
+    w = env.world
+    car, cone = w.oncoming, w.road.objects[-1]
+    seen = {"at_cone": None, "min_gap": np.inf, "hard": 0.0}
+
+    def watch(e):
+        seen["min_gap"] = min(seen["min_gap"], _bumper_gap(car, w.ego))
+        seen["hard"] = min(seen["hard"], float(car.action["acceleration"]))
+        if seen["at_cone"] is None and car.position[0] < cone.position[0] + 30.0:
+            seen["at_cone"] = float(car.speed)  # 30 m before the cone
+
+    _run(env, 20.0, watch)
+    assert car.lane_index == BACK and car.speed < 0.1
+    # It braked for the ego from afar (it did not come on at 13 m/s and brake at the last
+    # moment) and stands with IDM's standstill gap (5 m bumper to bumper).
+    assert seen["at_cone"] < 11.0
+    assert seen["min_gap"] > 4.0 and seen["hard"] > -5.0
+    assert w.ego.position[0] == pytest.approx(100.0, abs=0.05)  # never pushed
+
+
+def test_an_oncoming_car_still_drives_past_a_cone_beside_its_lane():
+    def build(rng):
+        w = _cone_scene(rng)
+        w.ego.position = np.array([100.0, 0.0], dtype=float)  # back in its own lane
+        return w
+
+    env = _env(build)
+    car = env.world.oncoming
+    _run(env, 12.0)
+    assert car.position[0] < 120.0 - 60.0 and car.speed > 12.5  # past the cone, at speed
+
+
+# --- giving way in a junction ----------------------------------------------------------------
+
+def _junction_legs(lay, k: int, m: int, s0: float = 0.0, s_exit: float = 40.0) -> list:
+    jn = lay.junctions[0]
+    a, con = jn.approaches[k], jn.connectors[(k, m)]
+    return [Leg(a, s0, lay.lane(a).length), Leg(con, 0.0, lay.lane(con).length),
+            Leg(jn.exits[m], 0.0, s_exit)]
+
+
+def _crossing_scene(rng, flow_s: float = 20.0, interval=(25.0, 30.0)) -> World:
+    """The ego stands in the box on its left turn (from the east arm to the south), across the
+    lane of a straight flow from the west (10 m/s, cars every 25-30 m from `flow_s` on)."""
+    lay = roads.junction(arm_length=80.0, speed_limit=10.0)
+    jn = lay.junctions[0]
+    w = World(lay, rng)
+    w.background.enabled = False
+    legs = _junction_legs(lay, 0, 1, s0=40.0)
+    w.set_route(legs)
+    con = lay.lane(jn.connectors[(0, 1)])
+    pts = np.array([con.position(s, 0.0) for s in np.linspace(0.0, con.length, 200)])
+    k = int(np.argmin(np.abs(pts[:, 1] - W / 2)))  # where the turn crosses the flow's lane
+    s_ego = (lay.lane(jn.approaches[0]).length - 40.0) + con.length * k / 199
+    w.spawn_ego(s=s_ego)
+    w.add_flow([jn.approaches[2], jn.connectors[(2, 0)], jn.exits[0]], 10.0,
+               source_dist_interval=interval, source_s=flow_s)
+    return w
+
+
+def test_flow_cars_give_way_to_the_ego_across_their_path_in_the_box():
+    env = _env(_crossing_scene)
+    w = env.world
+    assert abs(w.ego.position[1] - W / 2) < 0.3 and abs(w.ego.position[0]) < 1.0
+    start, gaps = w.ego.position.copy(), []
+
+    def watch(e):
+        gaps.extend(g for c in w.flows[0].cars if (g := path_gap(c, w.ego, 100.0)) is not None)
+
+    _run(env, 20.0, watch)
+    cars = w.flows[0].cars
+    first = min(cars, key=lambda c: -c.position[0])
+    # The first car stands short of the ego, the others queue behind it; none touched it.
+    assert first.speed < 0.1 and 1.0 < path_gap(first, w.ego, 100.0) < 5.0
+    assert len(cars) >= 2 and all(c.position[0] < first.position[0] + 0.1 for c in cars)
+    assert min(gaps) > 1.0
+    assert np.linalg.norm(w.ego.position - start) < 0.05  # never pushed
+
+
+def test_a_flow_car_that_cannot_stop_short_goes_on():
+    env = _env(_crossing_scene)
+    w = env.world
+    _run(env, DT)  # the flow's first car
+    car = w.flows[0].cars[0]
+    start = car.lane.position(0.0, 0.0)
+    for gap, yields in ((6.0, False), (12.0, True)):  # 10 m/s: 8.3 m to stop at 6 m/s2
+        # Put the car `gap` m (bumper to the ego's box) before the ego on its approach.
+        car.position, car.speed = start.copy(), 10.0
+        for _ in range(2000):
+            car.on_state_update()
+            g = path_gap(car, w.ego, 100.0)
+            if g is not None and g <= gap:
+                break
+            car.position = car.position + car.direction * 0.05
+        assert g == pytest.approx(gap, abs=0.1)
+        assert (car._give_way() is not None) is yields
+
+
+def test_of_two_crossing_cars_each_in_the_others_path_exactly_one_waits():
+    """Two crossing cars whose boxes both lie in the other's path: the one further from the
+    conflict gives way, the other goes on (none waits for the other for good)."""
+    lay = roads.junction(arm_length=80.0, speed_limit=10.0)
+    jn = lay.junctions[0]
+    w = World(lay, np.random.RandomState(0))
+    w.background.enabled = False
+    w.set_route(_junction_legs(lay, 0, 2))
+    w.spawn_ego()
+    ra = [jn.connectors[(2, 0)], jn.exits[0]]  # west to east
+    rb = [jn.connectors[(1, 2)], jn.exits[2]]  # south arm, across a's lane to the west
+    a = w.add_car(ra[0], 0.0, 0.5, route=ra, cls=FlowCar)
+    b = w.add_car(rb[0], 0.0, 0.5, route=rb, cls=FlowCar)
+    for c in (a, b):
+        c.connectors = w.background.connectors
+    found, reach = 0, YIELD_REACH + YIELD_REACH_RATE * 0.5
+    for sa in np.arange(0.0, lay.lane(ra[0]).length, 0.5):
+        for sb in np.arange(0.0, lay.lane(rb[0]).length, 0.5):
+            for c, r, s in ((a, ra, sa), (b, rb, sb)):
+                ln = lay.lane(r[0])
+                c.position, c.heading = ln.position(s, 0.0), ln.heading_at(s)
+                c.on_state_update()
+            ga, gb = path_gap(a, b, reach), path_gap(b, a, reach)
+            if ga is None or gb is None or min(ga, gb) < 0.5:
+                continue
+            found += 1
+            assert [c._give_way() is not None for c in (a, b)] == [ga > gb, gb > ga]
+    assert found >= 3
+
+
+def test_crossing_cars_in_the_box_are_not_leaders():
+    """Highway-env's lane test sees a car crossing the box for a leader; the neighbour search
+    skips it (it is given way to instead, or passed), and sees the car behind it."""
+    env = _env(_crossing_scene)
+    w = env.world
+    _run(env, 12.0)  # the first car stands on its connector, short of the ego
+    car = w.flows[0].cars[0]
+    assert car.lane_index in w.background.connectors
+    assert not car.leads(w.ego)
+    assert w.road.neighbour_vehicles(car)[0] is not w.ego
+
+
+# --- a flow's own spacing ----------------------------------------------------------------------
+
+def _flow_scene(rng, blocked: bool) -> World:
+    w = World(roads.straight_road(400.0, 2, speed_limit=13.9), rng)
+    w.background.enabled = False
+    w.set_route([Leg(L1, 10.0, 390.0)])
+    w.spawn_ego()
+    # MergerIntoSlowTraffic's flow: 9 m/s, cars every 14-16 m.
+    w.add_flow([L0], 9.0, source_dist_interval=(14.0, 16.0), prefill=not blocked, source_s=20.0)
+    if blocked:
+        stop = w.add_car(L0, 300.0, 0.0, route=[L0])
+        stop.hand_brake = True
+    return w
+
+
+def _flow_cars(w: World) -> list:
+    return sorted((v for v in w.road.vehicles if getattr(v, "role", "") == "flow"),
+                  key=lambda v: v.position[0])
+
+
+def test_a_flow_queues_with_idm_spacing_behind_a_stopped_car():
+    env = _env(lambda rng: _flow_scene(rng, True))
+    _run(env, 40.0)
+    cars = [c for c in _flow_cars(env.world) if c.speed < 0.1 and c.position[0] > 200.0]
+    assert len(cars) >= 4
+    gaps = np.diff([c.position[0] for c in cars] + [300.0])
+    assert gaps.min() > FlowCar.DISTANCE_WANTED - 1.0  # IDM: 10 m centre to centre, not 5
+
+
+def test_a_free_flow_keeps_its_speed_and_spacing():
+    env = _env(lambda rng: _flow_scene(rng, False))
+    _run(env, 15.0)
+    cars = _flow_cars(env.world)
+    assert len(cars) >= 10
+    assert min(c.speed for c in cars) > 9.0 - 0.05
+    assert np.diff([c.position[0] for c in cars]).min() > 14.0 - 0.5
