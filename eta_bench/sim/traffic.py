@@ -205,6 +205,19 @@ def _heading_gap(a, b) -> float:
     return abs((b.heading - a.heading + np.pi) % (2 * np.pi) - np.pi)
 
 
+def safe_speed(car) -> float:
+    """The highest speed [m/s] at which a car just placed can still stop behind the car ahead
+    of it (IDM's comfortable braking, keeping its standstill gap): a source must not put a car
+    at the speed limit a few metres behind a standing queue (CARLA spawns its cars at rest)."""
+    front, _ = car.road.neighbour_vehicles(car)
+    if front is None:
+        return np.inf
+    gap = car.lane_distance_to(front) - (car.LENGTH + front.LENGTH) / 2 - (
+        car.DISTANCE_WANTED - car.LENGTH)
+    v_front = max(float(getattr(front, "speed", 0.0)), 0.0)
+    return float(np.sqrt(v_front ** 2 + 2.0 * -car.COMFORT_ACC_MIN * max(gap, 0.0)))
+
+
 class BackgroundCar(_Manners):
     """A background car: fixed lane (no lane changes), target speed set by the traffic manager
     each tick; `hold` brings it to a stop, `hold_at_end` stops it before the end of its lane."""
@@ -690,6 +703,7 @@ class BackgroundTraffic:
         if s < BackgroundCar.LENGTH / 2 or s > ln.length - BackgroundCar.LENGTH / 2:
             return None
         c = w.add_car(lane, s, speed, route=route, target_speed=speed, cls=BackgroundCar)
+        c.speed = min(float(c.speed), safe_speed(c))
         c.role = role
         c.connectors = self._connectors
         self.cars.append(c)

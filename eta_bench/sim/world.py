@@ -13,7 +13,7 @@ from highway_env.road.road import Road
 from eta_bench.sim import actors as ac
 from eta_bench.sim import roads
 from eta_bench.sim import scene as sc
-from eta_bench.sim.traffic import BackgroundTraffic, FlowCar
+from eta_bench.sim.traffic import BackgroundTraffic, FlowCar, safe_speed
 from eta_bench.record import DT
 
 LaneIndex = tuple[str, str, int]
@@ -564,6 +564,7 @@ class World:
         v.role = "flow"
         v.flow = fl
         v.connectors = self.background.connectors
+        v.speed = min(float(v.speed), safe_speed(v))  # never onto a queue at the flow's speed
         v.ignore_signals = fl.ignore_lights
         fl.cars.append(v)
         fl.last = v

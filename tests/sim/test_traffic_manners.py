@@ -231,3 +231,33 @@ def test_a_free_flow_keeps_its_speed_and_spacing():
     assert len(cars) >= 10
     assert min(c.speed for c in cars) > 9.0 - 0.05
     assert np.diff([c.position[0] for c in cars]).min() > 14.0 - 0.5
+
+
+# --- spawning behind a standing queue --------------------------------------------------------
+
+def test_a_source_never_spawns_a_car_it_cannot_stop_behind_a_standing_one():
+    """HighwayExit 0066's start: the ego stands 27 m into a 22.9 m/s road, one background car
+    stands 15 m behind it; the source behind, at the road's start, must not put a car at the
+    speed limit 8 m behind that one (it rammed it into the ego at tick 30)."""
+    def build(rng):
+        w = World(roads.straight_road(400.0, 2, speed_limit=22.9), rng)
+        w.set_route([Leg(L0, 27.0, 390.0)])
+        w.spawn_ego()
+        return w
+
+    env = _env(build)
+    w = env.world
+    start = w.ego.position.copy()
+    worst = np.inf
+
+    def watch(e):
+        nonlocal worst
+        for lane in (L0, L1):
+            cars = sorted((v for v in w.road.vehicles if v.lane_index == lane),
+                          key=lambda v: v.position[0])
+            for a, b in zip(cars, cars[1:]):
+                worst = min(worst, b.position[0] - a.position[0] - (a.LENGTH + b.LENGTH) / 2)
+
+    _run(env, 8.0, watch)
+    assert np.linalg.norm(w.ego.position - start) < 0.05
+    assert worst > 0.5  # no car touched the one ahead of it
