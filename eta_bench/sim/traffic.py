@@ -498,6 +498,17 @@ class BackgroundTraffic:
             if inside or on_entry:
                 self._remove(c)
 
+    def clear_ahead(self, lanes: list) -> None:
+        """Remove the cars ahead of the ego on these lanes (an entry that is no junction's: a
+        ramp and its acceleration lane, whose cars cannot change lane and would stand at its
+        end)."""
+        lanes = {tuple(li) for li in lanes}
+        fwd = self._ego_forward()
+        for c in list(self.cars):
+            if c.lane_index in lanes and float(np.dot(c.position - self.world.ego.position,
+                                                      fwd)) > 0:
+                self._remove(c)
+
     def stop_entries(self) -> None:
         """Cars on the other entries of the route's next junction stop before it."""
         self.entries_stopped = True

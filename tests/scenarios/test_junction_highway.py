@@ -225,3 +225,24 @@ def test_a_turn_the_junction_cannot_make_is_a_scenario_error():
     st = registry.get("VanillaNonSignalizedTurnEncounterStopsign")
     with pytest.raises(ScenarioError, match=r"^parameter 'turn' = 'uturn'"):
         st.builder({**st.defaults(), "turn": "uturn"}, np.random.default_rng(0))
+
+
+def test_merger_into_slow_traffic_keeps_its_flow_moving_while_the_ego_waits_on_the_ramp():
+    """The ego's entry is cleared at the trigger: background cars on the ramp, which cannot
+    change lane, would stand at the acceleration lane's end across the flow's lane, or in it
+    (waiting for the ego beyond Rmax), and stop the slow flow for good (smoke route 0086: the
+    ego then waited for a gap that never came)."""
+    params = {"flow_speed": 9.096, "source_dist_max": 39.196, "source_dist_min": 14.141,
+              "speed_limit": 22.303}  # smoke route 0086
+    env = make_env(RouteSpec("0086", "MergerIntoSlowTraffic", params=params, seed=1086,
+                             town="highway"))
+    env.reset(seed=1086)
+    w = env.world
+    while w.ego_progress < 45.0:  # onto the acceleration lane, where it stands (as the expert)
+        env.tick([0.3 if w.ego.speed < 5.0 else 0.0, 0.0])
+    for _ in range(int(20.0 / 0.05)):
+        env.tick([-1.0, 0.0])
+    assert w.ego.lane_index == ("m1", "m2", 2)
+    flow = [v for v in w.road.vehicles if isinstance(v, FlowCar)]
+    assert len(flow) >= 4
+    assert min(v.speed for v in flow) > params["flow_speed"] - 0.5

@@ -51,6 +51,9 @@ def merger_slow(p, rng):
     def start(world: World) -> None:
         bg = world.background
         bg.clear_junction()
+        # The ego's entry: Bench2Drive clears it; here its background cars, unable to merge,
+        # would stand at the acceleration lane's end across the flow's lane and stop the flow.
+        bg.clear_ahead([("r0", "m1", 0), acc])
         bg.remove_entries([source])
         bg.set_sources(False)
         world.add_flow([source, right], speed=float(p["flow_speed"]),
