@@ -68,13 +68,17 @@ def _path_lanes(car) -> list:
     return [li]
 
 
+# A 7 x 3 grid over a unit box, corners included: (along, across) in [-0.5, 0.5].
+_GRID_U, _GRID_V = (g.ravel() for g in np.meshgrid(np.linspace(-0.5, 0.5, 7),
+                                                    np.linspace(-0.5, 0.5, 3), indexing="ij"))
+
+
 def _box_points(car) -> np.ndarray:
     """A 7 x 3 grid over a car's box, corners included. Shape: (21, 2)."""
     c, s = np.cos(car.heading), np.sin(car.heading)
-    f, r = np.array([c, s]), np.array([-s, c])
-    u = np.linspace(-0.5, 0.5, 7)[:, None, None] * car.LENGTH * f
-    v = np.linspace(-0.5, 0.5, 3)[None, :, None] * car.WIDTH * r
-    return (np.asarray(car.position, dtype=float) + u + v).reshape(-1, 2)
+    u, v = _GRID_U * car.LENGTH, _GRID_V * car.WIDTH
+    x, y = car.position
+    return np.stack([x + u * c - v * s, y + u * s + v * c], axis=1)
 
 
 def path_gap(car, other, reach: float) -> float | None:
@@ -82,7 +86,7 @@ def path_gap(car, other, reach: float) -> float | None:
     box inside its corridor (its path's centre line +- half its width + YIELD_MARGIN), looking
     `reach` m ahead; None if the box is not in it. Negative: the box is already beside the
     front bumper."""
-    from eta_bench.sim.world import _lane_coords
+    from eta_bench.sim.world import _lane_coords  # world.py imports this module
 
     net = car.road.network
     pts = _box_points(other)
@@ -164,6 +168,8 @@ class _Manners(ac.TrafficCar):
             d = other.position - self.position
             if abs(d[0]) > reach + 10.0 or abs(d[1]) > reach + 10.0:
                 continue
+            if float(np.dot(d, self.direction)) < -(self.LENGTH + other.LENGTH) / 2:
+                continue  # behind this car: never in its path ahead
             if _heading_gap(self, other) < CROSSING:
                 continue
             gap = path_gap(self, other, reach)
