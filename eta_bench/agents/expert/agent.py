@@ -98,7 +98,7 @@ class ExpertAgent(Agent):
             if a < acc:
                 acc, cause = a, why
 
-        lead = speed.leaders(cfg, plan, acts, path, s_e)
+        lead = speed.leaders(cfg, plan, acts, path, s_e, v)
         for gap, vl, i, static in lead:
             s0 = cfg.idm_s0_vehicle
             if static and self.lateral.pass_target is not None and i in self.lateral.pass_target:
@@ -124,7 +124,12 @@ class ExpertAgent(Agent):
             limit(float(np.clip(0.8 * (self.lateral.v_align - v), -2.0, 1.5)), "gap_align")
         # Box forecast: full brake before an overlap.
         horizon = cfg.forecast_horizon_lc if self.lateral.changing_lane(s_e) else cfg.forecast_horizon
-        t_hit, who = forecast.first_overlap(cfg, plan, acts, ego, path, s_e, v, horizon)
+        # Through a junction it has committed to cross, the ego speeds up as the gate planned.
+        go = None
+        if any(g.state == "go" and g.s_in - cfg.junction_check_dist < s_e < g.s_out
+               for g in self.gates):
+            go = (cfg.junction_go_acc, v0)
+        t_hit, who = forecast.first_overlap(cfg, plan, acts, ego, path, s_e, v, horizon, go)
         if t_hit is not None:
             d_hit = max(v, cfg.forecast_plan_min_speed) * t_hit
             need = -v * v / (2 * max(d_hit - 3.0, 0.5)) - 0.5

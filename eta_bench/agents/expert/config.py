@@ -58,6 +58,8 @@ class ExpertConfig:
     junction_horizon: float = 8.0
     junction_pet_before: float = 1.0
     junction_pet_after: float = 2.5
+    junction_walker_pet_before: float = 0.5
+    junction_walker_pet_after: float = 0.5
     junction_go_acc: float = 1.5
     junction_radius: float = 1.4
     junction_close_margin: float = 0.5

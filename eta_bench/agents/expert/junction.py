@@ -5,8 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eta_bench.agents.expert.config import EGO_L, VEHICLE_KINDS, ExpertConfig
-from eta_bench.agents.expert.forecast import follow_lane
+from eta_bench.agents.expert.config import EGO_L, VEHICLE_KINDS, WALKER_KINDS, ExpertConfig
+from eta_bench.agents.expert.forecast import ctrv, follow_lane
 from eta_bench.agents.expert.route import RoutePlan
 from eta_bench.sim import roads
 from eta_bench.sim.snapshot import Snapshot
@@ -93,27 +93,34 @@ def headings(pts: np.ndarray, fallback: float) -> np.ndarray:
     return h
 
 
-def circle_gap(p_a, h_a, p_b, h_b) -> np.ndarray:
-    """Least distance [m] between the three circle centres of two cars (the 3-circle model:
-    at the centre and a third of the car length fore and aft), for every pair of times.
-    p_a (Ta, 2), h_a (Ta,), p_b (Tb, 2), h_b (Tb,). Returns (Ta, Tb)."""
-    off = np.array([-1.0, 0.0, 1.0]) * EGO_L / 3
+def circle_gap(p_a, h_a, p_b, h_b, len_b: float = EGO_L) -> np.ndarray:
+    """Least distance [m] between the three circle centres of two bodies (the 3-circle model:
+    at the centre and a third of the length fore and aft; the first is the ego, the second
+    len_b [m] long), for every pair of times. p_a (Ta, 2), h_a (Ta,), p_b (Tb, 2), h_b (Tb,).
+    Returns (Ta, Tb)."""
+    off = np.array([-1.0, 0.0, 1.0]) / 3
 
-    def centres(p, h):
+    def centres(p, h, length):
         f = np.stack([np.cos(h), np.sin(h)], -1)  # Shape: (T, 2)
-        return p[:, None, :] + off[None, :, None] * f[:, None, :]  # Shape: (T, 3, 2)
+        return p[:, None, :] + length * off[None, :, None] * f[:, None, :]  # Shape: (T, 3, 2)
 
-    ca, cb = centres(p_a, h_a), centres(p_b, h_b)
+    ca, cb = centres(p_a, h_a, EGO_L), centres(p_b, h_b, len_b)
     d = np.linalg.norm(ca[:, None, :, None, :] - cb[None, :, None, :, :], axis=-1)
     return d.min(axis=(2, 3))
+
+
+def body_radius(length: float, width: float) -> float:
+    """Circle radius [m] of the 3-circle model of a body: each circle covers a third of it."""
+    return float(np.hypot(length / 6, width / 2))
 
 
 def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, v0,
                    s_out) -> bool:
     """Whether the ego, going now, crosses the junction without meeting anyone: the ego along
-    its path accelerating at go_acc, each other car along its lane (forecast.follow_lane);
-    a conflict is a pair of positions whose 3-circle models come closer than two circle radii
-    and close_margin within the PET window (two cars side by side in their lanes do not)."""
+    its path accelerating at go_acc, each other car along its lane (forecast.follow_lane), each
+    moving walker (pedestrian or bicycle) at constant speed and yaw rate; a conflict is a pair
+    of positions whose 3-circle models come closer than the two circle radii and close_margin
+    within the PET window (two cars side by side in their lanes do not)."""
     dt = 0.25
     t = np.arange(0.0, cfg.junction_horizon + 1e-9, dt)
     vv = np.minimum(np.maximum(v, 0.0) + cfg.junction_go_acc * t, max(v0, 1.0))
@@ -128,7 +135,7 @@ def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e
     R = cfg.junction_actor_range
     cand = []
     for a in snap.actors:
-        if a.kind not in VEHICLE_KINDS or a.speed < 0.3:
+        if a.kind not in VEHICLE_KINDS | WALKER_KINDS or a.speed < 0.3:
             continue
         if abs(a.x - ego.x) > R or abs(a.y - ego.y) > R:
             continue
@@ -144,7 +151,11 @@ def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e
     p_x, f_x = path[i_x], plan.fwd[i_x]
     exit_lane = snap.road.closest_lane(p_x, float(np.arctan2(f_x[1], f_x[0])))
     for a in cand:
-        op, lanes = follow_lane(snap, a, t)  # Shape: (T, 2)
+        if a.kind in WALKER_KINDS:
+            p, _ = ctrv(a.position, a.heading, a.speed, a.yaw_rate, t)
+            op, lanes = p[0], []
+        else:
+            op, lanes = follow_lane(snap, a, t)  # Shape: (T, 2)
         if exit_lane[:2] in {tuple(li)[:2] for li in lanes if li is not None}:
             # Same exit as the ego: a merge. The other, behind the ego's exit point when
             # the ego gets there, must keep a time gap, and match the ego's speed braking at
@@ -160,15 +171,22 @@ def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e
                 if closing ** 2 / (2 * max(gap - MERGE_GAP, 0.1)) > cfg.lane_change_follower_brake:
                     return False
                 continue
-        if not in_box.any():
+        # A walker crosses the box's edges: the ego meets it until its rear has left the box.
+        box = in_box if a.kind in VEHICLE_KINDS else ss <= s_out + EGO_L / 2 + 1.0
+        if not box.any():
             continue
-        d = circle_gap(ep[in_box], eh[in_box], op, headings(op, a.heading))  # (Te, T)
-        close = d < 2 * cfg.junction_radius + cfg.junction_close_margin
+        d = circle_gap(ep[box], eh[box], op, headings(op, a.heading), a.length)  # (Te, T)
+        r_a = cfg.junction_radius if a.kind in VEHICLE_KINDS else body_radius(a.length, a.width)
+        close = d < cfg.junction_radius + r_a + cfg.junction_close_margin
         if not close.any():
             continue
         ie, io = np.nonzero(close)
-        dtm = t[io] - te[in_box][ie]  # > 0: the other gets there after the ego
-        if np.any((dtm > -cfg.junction_pet_before) & (dtm < cfg.junction_pet_after)):
+        dtm = t[io] - te[box][ie]  # > 0: the other gets there after the ego
+        if a.kind in VEHICLE_KINDS:
+            before, after = cfg.junction_pet_before, cfg.junction_pet_after
+        else:
+            before, after = cfg.junction_walker_pet_before, cfg.junction_walker_pet_after
+        if np.any((dtm > -before) & (dtm < after)):
             return False
     return True
 
@@ -180,8 +198,8 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
     out = []
     front = s_e + EGO_L / 2
     for g in gates:
-        if g.state == "go" and v < STANDING and front < g.s_conflict + EGO_L / 2:
-            g.state = "wait"  # stopped short of the conflict after all (the box forecast): ask again
+        if g.state == "go" and v < STANDING and s_e < g.s_out:
+            g.state = "wait"  # stopped in the box after all (the box forecast): ask again
         if s_e > g.s_out or g.state == "go":
             continue
         # Wait with the centre short of the first conflict: in the box (rear past the line on
@@ -201,6 +219,8 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
             g.state = "go"
         if not clear:
             if front > stop_s + 0.5:
-                continue  # already past the waiting point: the box forecast guards
+                if v < STANDING:
+                    out.append((front, "junction_yield"))  # standing in the box: stay for a gap
+                continue  # already past the waiting point and moving: the box forecast guards
             out.append((stop_s, "junction_yield"))
     return out

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from eta_bench.agents.expert.config import EGO_L, EGO_W, ExpertConfig
+from eta_bench.agents.expert.config import EGO_L, EGO_W, WALKER_KINDS, ExpertConfig
 from eta_bench.agents.expert.forecast import Actors, corners, stop_speed
 from eta_bench.agents.expert.route import RoutePlan
 from eta_bench.sim.snapshot import Snapshot
 
 STOP_STANDING = 0.1  # [m/s] below this the ego counts as standing at a stop sign
 STOP_HOLD = 1.3  # [s] standing this long at the line serves a stop sign (Bench2Drive: 1.25 s)
+CROSS_MARGIN = 0.5  # [s] a crossing walker off the path this long before the ego arrives does not lead
 
 
 def idm(cfg: ExpertConfig, v: float, v0: float, gap: float, v_lead: float, s0: float,
@@ -50,9 +51,11 @@ def hazard_cap(cfg: ExpertConfig, hazards: list, s_e: float) -> tuple[float, str
     return best
 
 
-def leaders(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, path, s_e) -> list:
+def leaders(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, path, s_e, v: float = 0.0) -> list:
     """(bumper gap [m], speed along the path [m/s], actor index, static) of actors on the
-    planned path ahead (within half a lane of it)."""
+    planned path ahead (within half a lane of it). A walker crossing the path that, at its
+    speed, has left it CROSS_MARGIN before the ego's front gets there at the ego's speed does
+    not lead: it is the forecasts' business."""
     if acts.n == 0:
         return []
     cor = corners(acts.pos, acts.yaw, acts.len, acts.wid)
@@ -65,7 +68,13 @@ def leaders(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, path, s_e) -> list
     for i in np.nonzero(on & ahead)[0]:
         k = plan.index(s_min[i])
         vel = acts.v[i] * np.array([np.cos(acts.yaw[i]), np.sin(acts.yaw[i])])
-        out.append((float(s_min[i] - (s_e + EGO_L / 2)), float(np.dot(vel, plan.fwd[k])), int(i),
+        gap = float(s_min[i] - (s_e + EGO_L / 2))
+        if acts.kind[i] in WALKER_KINDS and v > 0.1:
+            v_lat = float(np.dot(vel, plan.right[k]))
+            room = band - lat[i].min() if v_lat > 0 else lat[i].max() + band
+            if abs(v_lat) > 0.5 and room / abs(v_lat) + CROSS_MARGIN < gap / v:
+                continue
+        out.append((gap, float(np.dot(vel, plan.fwd[k])), int(i),
                     bool(acts.static[i])))
     return out
 

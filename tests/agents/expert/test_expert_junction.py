@@ -113,3 +113,52 @@ def test_a_committed_gate_is_asked_again_once_the_ego_stands_short_of_the_confli
     # Standing short of the conflict (the box forecast stopped it): the gate asks again.
     jc.gate_limits(cfg, plan, snap, [gate], lambda s: False, plan.base, s_e, 0.0, 8.0)
     assert gate.state == "wait"
+
+
+def _crossing_walker(plan, s_cross, t_meet, speed, kind):
+    """A walker crossing the ego's path at route s s_cross, timed to be there after t_meet [s],
+    perpendicular to the path."""
+    k = plan.index(s_cross)
+    across = plan.right[k]  # it comes from the left, walking right
+    p = plan.base[k] - across * speed * t_meet
+    length, width = (1.8, 0.6) if kind == "bicycle" else (0.6, 0.6)
+    return actor(*p, heading=float(np.arctan2(across[1], across[0])), speed=speed, kind=kind,
+                 length=length, width=width)
+
+
+@pytest.mark.parametrize("kind,speed", [("bicycle", 8.0), ("pedestrian", 1.5)])
+def test_a_crossing_walker_closes_the_gate(cfg, kind, speed):
+    """A bicycle or pedestrian crossing the ego's path in the box when the ego gets there keeps
+    it waiting; the same walker already past the path, or far from it, does not."""
+    snap, plan, gate = _setup(cfg)
+    s_e, v = gate.s_in - 8.0, 5.0
+    s_cross = 0.5 * (gate.s_in + gate.s_out)
+    # The ego's arrival there, as junction_clear forecasts it (speed capped at 8 m/s).
+    t_ego = (np.sqrt(v * v + 2 * cfg.junction_go_acc * (s_cross - s_e)) - v) / cfg.junction_go_acc
+    w = _crossing_walker(plan, s_cross, t_ego, speed, kind)
+    assert not jc.junction_clear(cfg, plan, dataclasses.replace(snap, actors=(w,)), plan.base,
+                                 s_e, v, 8.0, gate.s_out)
+    for t_meet in (-3.0, 60.0 / speed):
+        w = _crossing_walker(plan, s_cross, t_meet, speed, kind)
+        assert jc.junction_clear(cfg, plan, dataclasses.replace(snap, actors=(w,)), plan.base,
+                                 s_e, v, 8.0, gate.s_out), t_meet
+    # Standing on the kerb it is not the gate's (the kerb cap's) business.
+    w = dataclasses.replace(_crossing_walker(plan, s_cross, t_ego, speed, kind), speed=0.0,
+                            vx=0.0, vy=0.0)
+    assert jc.junction_clear(cfg, plan, dataclasses.replace(snap, actors=(w,)), plan.base, s_e,
+                             v, 8.0, gate.s_out)
+
+
+def test_standing_in_the_box_the_gate_asks_again(cfg):
+    """A committed ego stopped in the box (by the box forecast) waits there while the crossing
+    is not clear, and goes once it is."""
+    snap, plan, gate = _setup(cfg)
+    gate.state = "go"
+    s_e = 0.5 * (gate.s_in + gate.s_out) - 4.0
+    s_cross = s_e + 6.0
+    w = _crossing_walker(plan, s_cross, 2.5, 8.0, "bicycle")
+    busy = dataclasses.replace(snap, actors=(w,))
+    out = jc.gate_limits(cfg, plan, busy, [gate], lambda s: False, plan.base, s_e, 0.0, 8.0)
+    assert gate.state == "wait" and [why for _, why in out] == ["junction_yield"]
+    assert out[0][0] == pytest.approx(s_e + 2.5)  # hold where it stands
+    assert jc.gate_limits(cfg, plan, snap, [gate], lambda s: False, plan.base, s_e, 0.0, 8.0) == []

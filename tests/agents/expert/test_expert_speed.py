@@ -1,9 +1,12 @@
 """Longitudinal layer: IDM, stopping speeds, hazard caps, stop-sign memory, leaders."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import snapshot_of
+from test_expert_forecast import actor
 
 from eta_bench.agents.expert import speed
 from eta_bench.agents.expert.forecast import actors_near, stop_speed
@@ -76,3 +79,19 @@ def test_leaders_on_the_path(cfg):
     assert gap == pytest.approx(plan.project(a.position[None], plan.base, 0.0)[0][0]
                                 - a.length / 2 - 2.5, abs=0.2)
     assert not static and vl == pytest.approx(a.speed, abs=0.1)
+
+
+def test_a_walker_crossing_ahead_leads_only_while_it_blocks_the_path(cfg):
+    """A bicycle crossing the path that has left it before the ego gets there is no leader;
+    one the ego reaches while it is still on the path is."""
+    snap = snapshot_of("HardBreakRoute")
+    snap = dataclasses.replace(snap, actors=())
+    plan = RoutePlan(cfg, snap)
+    k = plan.index(30.0)
+    across = plan.right[k]
+    h = float(np.arctan2(across[1], across[0]))
+    bike = actor(*plan.base[k], heading=h, speed=6.0, kind="bicycle", length=1.8, width=0.6)
+    acts = actors_near(dataclasses.replace(snap, actors=(bike,)), snap.ego.position, 80.0)
+    assert speed.leaders(cfg, plan, acts, plan.base, 0.0, 8.0) == []  # gone in 0.3 s, ego in 3 s
+    assert len(speed.leaders(cfg, plan, acts, plan.base, 25.0, 8.0)) == 1  # the ego is there
+    assert len(speed.leaders(cfg, plan, acts, plan.base, 0.0, 0.0)) == 1  # standing: it leads
