@@ -83,6 +83,7 @@ class ExpertConfig:
     overtake_time_margin_per_mps: float = 0.1
     overtake_nudge_max: float = 1.3
     overtake_nudge_margin: float = 0.5
+    overtake_nudge_moving_share: float = 0.5
     overtake_oncoming_reaction: float = 1.0
     overtake_oncoming_decel: float = 2.5
     overtake_oncoming_gap: float = 12.0

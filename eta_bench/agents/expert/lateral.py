@@ -280,7 +280,10 @@ class LateralPlanner:
             return
         for sh in self.shifts:
             if sh.kind == "overtake" and s_e < sh.s1 + sh.r_out:
-                self._maybe_abort(snap, acts, sh, s_e, v, v_nom)
+                if abs(sh.offset) < LANE_SHIFT / 2:
+                    self._extend_nudge(acts, sh, s_e)
+                else:
+                    self._maybe_abort(snap, acts, sh, s_e, v, v_nom)
                 return  # one pass at a time
         base = plan.base + self.shift_own[:, None] * plan.right
         cor = corners(acts.pos, acts.yaw, acts.len, acts.wid)
@@ -316,8 +319,15 @@ class LateralPlanner:
         need_left = lat_min - EGO_W / 2 - cfg.overtake_nudge_margin  # shift to the left (< 0)
         need_right = lat_max + EGO_W / 2 + cfg.overtake_nudge_margin
         rp = max(cfg.lane_change_ramp_min, cfg.lane_change_ramp_time * max(v, 4.0))
-        if -cfg.overtake_nudge_max < need_left < 0 and moving < 0.5:
-            self.shifts.append(Shift(s_a - cfg.overtake_margin_before - rp, rp, s_b + 2.0, rp,
+        if -cfg.overtake_nudge_max < need_left < 0 and (
+                moving < 0.5 or moving < cfg.overtake_nudge_moving_share * v_nom):
+            # Bicycles riding at the lane's edge are passed the same way, inside the own lane
+            # (as PDM-Lite does); the nudge lasts while they ride on beside it (_extend_nudge).
+            s_end = s_b + 2.0
+            if moving > 0.5:
+                v_pass = max(v_nom, moving + 3.0)
+                s_end = s_a + (s_b - s_a + 10.0) * v_pass / max(v_pass - moving, 1.0) + 2.0
+            self.shifts.append(Shift(s_a - cfg.overtake_margin_before - rp, rp, s_end, rp,
                                      need_left, "overtake"))
             return
         if 0 < need_right < cfg.overtake_nudge_max and moving < 0.5 and lat_min < -band + 0.6:
@@ -371,6 +381,20 @@ class LateralPlanner:
                 self.lean = (s_e + 1.0, -cfg.lane_change_nudge)
         else:
             self.lean = None
+
+    def _extend_nudge(self, acts: Actors, sh: Shift, s_e) -> None:
+        """A nudge past moving obstacles lasts until the ego's rear is past the last of them
+        that still rides beside the own path."""
+        cfg, plan = self.cfg, self.plan
+        if acts.n == 0 or s_e < sh.s0:
+            return
+        cor = corners(acts.pos, acts.yaw, acts.len, acts.wid)
+        sl, lat, _ = plan.project(cor, plan.base, s_e, back=EGO_L, fwd=cfg.overtake_detect_range)
+        band = EGO_W / 2 + cfg.idm_lateral_margin
+        on = (lat.min(1) < band) & (lat.max(1) > -band) & (acts.v > 0.5)
+        near = on & (sl.max(1) > s_e - EGO_L) & (sl.min(1) < sh.s1 + 2.0)
+        if near.any():
+            sh.s1 = max(sh.s1, float(sl.max(1)[near].max()) + EGO_L / 2 + 2.0)
 
     def _maybe_abort(self, snap, acts, sh: Shift, s_e, v, v_nom) -> None:
         """A pass through the oncoming lane that an oncoming vehicle now blocks (one that came

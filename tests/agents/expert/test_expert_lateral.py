@@ -96,3 +96,39 @@ def test_oncoming_car_that_can_stop_short_of_the_zone_lets_the_ego_pass(cfg):
     # Standing in the zone: never.
     car = actor(*(p_end - 5.0 * f), heading=h, speed=0.0)
     assert not lp._oncoming_clear(dataclasses.replace(snap, actors=(car,)), s_e, 0.0, 12.0, zone_end)
+
+
+def test_bicycles_at_the_lane_edge_are_passed_inside_the_own_lane(cfg):
+    """Bicycles riding at the lane's right edge: the ego nudges left within its own lane (no pass
+    through the oncoming lane, whatever comes there), keeps the margin to them, and keeps the
+    nudge while they ride on beside its path."""
+    snap = snapshot_of("HazardAtSideLaneTwoWays")
+    plan = RoutePlan(cfg, snap)
+    lp = lt.LateralPlanner(cfg, plan)
+    lp.bridges = []
+    s_e, v = plan.locate(snap.ego.position, 0.0), 8.0
+    lat_bike = 0.275 * lt.LANE_SHIFT
+
+    def bike(s, aid):
+        k = plan.index(s)
+        f = plan.fwd[k]
+        return actor(*(plan.base[k] + lat_bike * plan.right[k]), heading=float(np.arctan2(f[1], f[0])),
+                     speed=3.0, kind="bicycle", length=1.8, width=0.6, aid=aid)
+
+    k = plan.index(s_e + 60.0)
+    f = plan.fwd[k]
+    oncoming = actor(*(plan.base[k] - lt.LANE_SHIFT * plan.right[k]),
+                     heading=float(np.arctan2(-f[1], -f[0])), speed=10.0, aid=9)
+    busy = dataclasses.replace(snap, actors=(bike(s_e + 25.0, 1), bike(s_e + 34.0, 2), oncoming))
+    lp.update(busy, actors_near(busy, snap.ego.position, 80.0), s_e, v, 12.0)
+    (sh,) = lp.shifts
+    assert -cfg.overtake_nudge_max < sh.offset < 0
+    # The ego's right side clears the bicycles' left side by the margin.
+    assert -sh.offset + cfg.overtake_nudge_margin - 1e-6 >= 1.0 - (lat_bike - 0.3)
+    # Overtaking at 12 m/s bicycles at 3 m/s, the nudge reaches past where they will be.
+    assert sh.s1 > s_e + 34.0 + 3.0 * (34.0 - s_e + 10.0) / 9.0
+    # They ride on further than planned: the nudge lasts until the ego is past them.
+    s1, s_e2 = sh.s1, sh.s1 - 6.0
+    later = dataclasses.replace(snap, actors=(bike(s1 + 1.0, 2),))
+    lp.update(later, actors_near(later, plan.base[plan.index(s_e2)], 80.0), s_e2, v, 12.0)
+    assert lp.shifts == [sh] and sh.s1 == pytest.approx(s1 + 1.0 + 0.9 + 2.5 + 2.0, abs=1.0)  # 1 m path steps
