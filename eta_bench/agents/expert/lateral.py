@@ -319,10 +319,12 @@ class LateralPlanner:
         need_left = lat_min - EGO_W / 2 - cfg.overtake_nudge_margin  # shift to the left (< 0)
         need_right = lat_max + EGO_W / 2 + cfg.overtake_nudge_margin
         rp = max(cfg.lane_change_ramp_min, cfg.lane_change_ramp_time * max(v, 4.0))
-        if -cfg.overtake_nudge_max < need_left < 0 and (
-                moving < 0.5 or moving < cfg.overtake_nudge_moving_share * v_nom):
-            # Bicycles riding at the lane's edge are passed the same way, inside the own lane
-            # (as PDM-Lite does); the nudge lasts while they ride on beside it (_extend_nudge).
+        side_lane = snap.ego.lane is not None and snap.ego.lane[2] > 0
+        if -cfg.overtake_nudge_max < need_left < 0 and (moving < 0.5 or (
+                not side_lane and moving < cfg.overtake_nudge_moving_share * v_nom)):
+            # Bicycles riding at the lane's edge of a road without a side lane in the ego's
+            # direction are passed the same way, inside the own lane (as PDM-Lite does); the
+            # nudge lasts while they ride on beside it (_extend_nudge).
             s_end = s_b + 2.0
             if moving > 0.5:
                 v_pass = max(v_nom, moving + 3.0)
@@ -392,7 +394,9 @@ class LateralPlanner:
         sl, lat, _ = plan.project(cor, plan.base, s_e, back=EGO_L, fwd=cfg.overtake_detect_range)
         band = EGO_W / 2 + cfg.idm_lateral_margin
         on = (lat.min(1) < band) & (lat.max(1) > -band) & (acts.v > 0.5)
-        near = on & (sl.max(1) > s_e - EGO_L) & (sl.min(1) < sh.s1 + 2.0)
+        # Those ahead up to the end of the ramp back (and a cluster's 15 m beyond it) too: the
+        # ramp back would put them on the path.
+        near = on & (sl.max(1) > s_e - EGO_L) & (sl.min(1) < sh.s1 + sh.r_out + 15.0)
         if near.any():
             sh.s1 = max(sh.s1, float(sl.max(1)[near].max()) + EGO_L / 2 + 2.0)
 
