@@ -282,8 +282,7 @@ class LateralPlanner:
             if sh.kind == "overtake" and s_e < sh.s1 + sh.r_out:
                 if abs(sh.offset) < LANE_SHIFT / 2:
                     self._extend_nudge(acts, sh, s_e)
-                else:
-                    self._maybe_abort(snap, acts, sh, s_e, v, v_nom)
+                self._maybe_abort(snap, acts, sh, s_e, v, v_nom)
                 return  # one pass at a time
         base = plan.base + self.shift_own[:, None] * plan.right
         cor = corners(acts.pos, acts.yaw, acts.len, acts.wid)
@@ -385,7 +384,7 @@ class LateralPlanner:
             self.lean = None
 
     def _extend_nudge(self, acts: Actors, sh: Shift, s_e) -> None:
-        """A nudge past moving obstacles lasts until the ego's rear is past the last of them
+        """A nudge past riding bicycles lasts until the ego's rear is past the last of them
         that still rides beside the own path."""
         cfg, plan = self.cfg, self.plan
         if acts.n == 0 or s_e < sh.s0:
@@ -393,7 +392,8 @@ class LateralPlanner:
         cor = corners(acts.pos, acts.yaw, acts.len, acts.wid)
         sl, lat, _ = plan.project(cor, plan.base, s_e, back=EGO_L, fwd=cfg.overtake_detect_range)
         band = EGO_W / 2 + cfg.idm_lateral_margin
-        on = (lat.min(1) < band) & (lat.max(1) > -band) & (acts.v > 0.5)
+        riding = np.array([k == "bicycle" for k in acts.kind]) & (acts.v > 0.5)
+        on = (lat.min(1) < band) & (lat.max(1) > -band) & riding
         # Those ahead up to the end of the ramp back (and a cluster's 15 m beyond it) too: the
         # ramp back would put them on the path.
         near = on & (sl.max(1) > s_e - EGO_L) & (sl.min(1) < sh.s1 + sh.r_out + 15.0)
