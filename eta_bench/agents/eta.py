@@ -595,56 +595,63 @@ class LargeEncoderEngine:
     the worker computes on another core, but its Python between ops contends with the critical path.
 
     Frames that can no longer be the freshest usable one for any tick are dropped unencoded, so the
-    worker never falls behind by more than a batch.
+    worker never falls behind by more than a batch. `stream`: one per route slot of a batched run
+    (its own frame times, route and cache); waiting frames of all streams are encoded together.
     """
 
     def __init__(self, encode: Callable[[torch.Tensor], torch.Tensor], max_batch: int = 8, threads: int = 1,
                  nice: int = 0):
         self.encode, self.max_batch, self.threads, self.nice = encode, max_batch, threads, nice
         self._cv = threading.Condition()
-        self._queue: collections.deque = collections.deque()  # (epoch, key, image (3, H, W))
-        self._cache: dict[int, torch.Tensor] = {}
-        self._want = -math.inf  # frames older than the newest one at or before this key are useless
-        self._epoch = 0
+        self._queue: collections.deque = collections.deque()  # (stream, epoch, key, image (3, H, W))
+        self._caches: dict[int, dict[int, torch.Tensor]] = collections.defaultdict(dict)  # by stream
+        # frames older than the newest one at or before a stream's wanted key are useless
+        self._wants: dict[int, float] = collections.defaultdict(lambda: -math.inf)
+        self._epochs: dict[int, int] = collections.defaultdict(int)
         self._stop = False
         self.batch_sizes: list[int] = []
         self.dropped = 0
         self._thread = threading.Thread(target=self._run, name="eta-large-encoder", daemon=True)
         self._thread.start()
 
-    def reset(self) -> None:
-        """A new route: frame times restart; in-flight results of the old route are discarded."""
+    def reset(self, stream: int = 0) -> None:
+        """A new route on `stream`: frame times restart; in-flight results of its old route are
+        discarded."""
         with self._cv:
-            self._epoch += 1
+            self._epochs[stream] += 1
+            kept = [item for item in self._queue if item[0] != stream]
             self._queue.clear()
-            self._cache.clear()
-            self._want = -math.inf
+            self._queue.extend(kept)
+            self._caches[stream].clear()
+            self._wants[stream] = -math.inf
 
-    def submit(self, key: int, image: torch.Tensor) -> None:
+    def submit(self, key: int, image: torch.Tensor, stream: int = 0) -> None:
         with self._cv:
-            self._queue.append((self._epoch, key, image))
+            self._queue.append((stream, self._epochs[stream], key, image))
             self._cv.notify_all()
 
-    def lookup(self, want: int) -> tuple[int, torch.Tensor] | None:
+    def lookup(self, want: int, stream: int = 0) -> tuple[int, torch.Tensor] | None:
         """The features of frame `want`; else the newest frame before it; else the earliest one
         cached (the first ticks of a route); None if nothing is cached yet."""
         with self._cv:
-            self._want = max(self._want, want)
-            return pick_cached(self._cache, want)
+            self._wants[stream] = max(self._wants[stream], want)
+            return pick_cached(self._caches[stream], want)
 
-    def wait_any(self, timeout: float = 60.0) -> None:
+    def wait_any(self, timeout: float = 60.0, stream: int = 0) -> None:
         """Block until some frame of this route is encoded (only the very first tick does this)."""
         with self._cv:
-            if not self._cv.wait_for(lambda: bool(self._cache) or self._stop, timeout):
+            cache = self._caches[stream]
+            if not self._cv.wait_for(lambda: bool(cache) or self._stop, timeout):
                 raise RuntimeError(f"f_large worker produced nothing in {timeout:.0f} s")
 
-    def wait_key(self, key: int, timeout: float = 60.0) -> bool:
+    def wait_key(self, key: int, timeout: float = 60.0, stream: int = 0) -> bool:
         """Block until the frame `key` (submitted earlier) is encoded; False if it already was."""
         with self._cv:
-            self._want = max(self._want, key)
-            if key in self._cache:
+            self._wants[stream] = max(self._wants[stream], key)
+            cache = self._caches[stream]
+            if key in cache:
                 return False
-            if not self._cv.wait_for(lambda: key in self._cache or self._stop, timeout):
+            if not self._cv.wait_for(lambda: key in cache or self._stop, timeout):
                 raise RuntimeError(f"f_large worker did not encode frame {key} ms in {timeout:.0f} s")
             return True
 
@@ -654,8 +661,8 @@ class LargeEncoderEngine:
             self._cv.notify_all()
         self._thread.join(timeout=10.0)
 
-    def _take(self) -> list[tuple[int, torch.Tensor]]:
-        batch, dropped = select_batch(self._queue, self._epoch, self._want, self.max_batch)
+    def _take(self) -> list[tuple[int, int, torch.Tensor]]:
+        batch, dropped = select_batch(self._queue, self._epochs, self._wants, self.max_batch)
         self.dropped += dropped
         return batch
 
@@ -671,18 +678,17 @@ class LargeEncoderEngine:
                 self._cv.wait_for(lambda: self._queue or self._stop)
                 if self._stop:
                     return
-                epoch = self._epoch
-                batch = self._take()
+                batch = [(st, self._epochs[st], k, img) for st, k, img in self._take()]
             if not batch:
                 continue
             with torch.inference_mode():
-                feats = self.encode(torch.stack([img for _, img in batch]))
+                feats = self.encode(torch.stack([img for *_, img in batch]))
             with self._cv:
                 self.batch_sizes.append(len(batch))
-                if epoch == self._epoch:
-                    for (k, _), f in zip(batch, feats):
-                        self._cache[k] = f[None]
-                    self._cv.notify_all()
+                for (st, epoch, k, _), f in zip(batch, feats):
+                    if epoch == self._epochs[st]:
+                        self._caches[st][k] = f[None]
+                self._cv.notify_all()
 
 
 # --- the agents -----------------------------------------------------------------------------------
@@ -742,7 +748,8 @@ class LearnedAgent(Agent, nn.Module):
     # --- batches of routes (the runner's --batch): one forward pass per part for all slots ---
     # The per-route state lives in these attributes; each slot keeps its own copy, swapped in
     # around the per-slot part of act_batch (the controller, the history, the figures).
-    _SLOT_STATE = ("controller", "_latency", "_cpu", "predicted_path")
+    _SLOT_STATE = ("slot", "controller", "_latency", "_cpu", "predicted_path")
+    slot = 0  # the route slot whose state is in the attributes (0 outside batches)
     # True: act_batch gives each slot the controls act() would, bit for bit. The encoders' batched
     # convolutions are (on CPU, these shapes); the heads' batched matmuls are not (a few 1e-6 off
     # a row's own matmul), so the heads then run row by row, which costs little: they are small.
@@ -763,6 +770,7 @@ class LearnedAgent(Agent, nn.Module):
     def reset_slot(self, slot: int, route=None) -> None:
         self.__dict__.setdefault("_slot_states", {}).pop(slot, None)
         with self._in_slot(slot):
+            self.slot = slot
             self.controller = WaypointController(self.cfg.controller)
             self.reset(route)
 
@@ -789,14 +797,16 @@ class LearnedAgent(Agent, nn.Module):
     def predicted_paths(self) -> dict:
         return {k: v["predicted_path"] for k, v in self.__dict__.get("_slot_states", {}).items()}
 
-    def _controls(self, res: torch.Tensor, observations, slots) -> list:
-        """Row i of the batch's residuals through slot i's controller; an exception in one
-        slot is that slot's result, the others go on."""
+    def _controls(self, res: torch.Tensor, observations, slots, then=None) -> list:
+        """Row i of the batch's residuals through slot i's controller, then `then(i)` in that
+        slot; an exception in one slot is that slot's result, the others go on."""
         out = []
         for i, (obs, slot) in enumerate(zip(observations, slots)):
             try:
                 with self._in_slot(slot):
                     out.append(self._control(res[i:i + 1], float(obs.speed)))
+                    if then is not None:
+                        then(i)
             except Exception as exc:
                 out.append(exc)
         return out
@@ -848,10 +858,6 @@ class EtaAgent(LearnedAgent):
         elif cfg.is_async:
             self.engine = LargeEncoderEngine(lambda x: m.pool(self.large(x)), rt.max_batch,
                                              rt.large_threads, rt.large_nice)
-        if self.engine is not None:
-            # One f_large stream per agent, keyed by one route's frame times: a batch of routes
-            # takes one agent per slot (the runner's fallback), not act_batch.
-            self.act_batch = None
         self._history: dict[int, tuple] = {}  # frame key [ms] -> (residuals, speed, target points)
         self.stale_ticks = 0
         self.waited_ms = 0.0
@@ -889,15 +895,20 @@ class EtaAgent(LearnedAgent):
         """What act() feeds the action model: ModelConfig.features, or "gt" for F at test."""
         return self.cfg.model.features if self.cfg.test_features != "gt" else "gt"
 
+    # Async: the route's f_large stream is the slot's own (engine stream = slot).
+    _SLOT_STATE = LearnedAgent._SLOT_STATE + ("_history", "stale_ticks", "waited_ticks", "waited_ms",
+                                              "_first_key", "last_feature_key")
+
     def reset(self, route=None) -> None:
         super().reset(route)
-        self._history.clear()
+        self._history = {}
         self.stale_ticks = 0
         self.waited_ticks = 0
         self.waited_ms = 0.0
         self._first_key = None
+        self.last_feature_key = None
         if self.engine is not None:
-            self.engine.reset()
+            self.engine.reset(self.slot)
 
     def close(self) -> None:
         if self.engine is not None:
@@ -933,80 +944,112 @@ class EtaAgent(LearnedAgent):
     def act(self, obs: Observation) -> np.ndarray:
         t0, c0 = time.perf_counter(), time.thread_time()
         waited = 0.0
-        m, cfg = self.model, self.cfg
+        m = self.model
         img, speed, tp = _inputs(obs)
         key = int(round(obs.time * 1000.0))
         feats = self._features()
         visual = []
         submitted = False
         if self.engine is not None:
-            if self._first_key is None:
-                self._first_key = key
-            want = key - int(round(cfg.runtime.delta * 1000.0))
-            if max(want, self._first_key) >= key:  # the route's first tick needs this very frame
-                self.engine.submit(key, img)
-                submitted = True
-            if isinstance(self.engine, LargeEncoderProcess):
-                self.engine.poll()  # take in the results that arrived (on the clock)
-            if cfg.runtime.wait_for_past:
-                # The frame of t - delta was submitted delta ago in simulated time; the simulator
-                # runs faster than real time, so the worker may not have finished it yet, though in
-                # real time it would have (it takes far less than delta). Wait, off the clock.
-                tw = time.perf_counter()
-                if self.engine.wait_key(max(want, self._first_key)):
-                    self.waited_ticks += 1
-                waited = time.perf_counter() - tw
-            got = self.engine.lookup(want)
-            if got is None:
-                tw = time.perf_counter()
-                self.engine.wait_any()
-                waited += time.perf_counter() - tw
-                got = self.engine.lookup(want)
-            k, past = got
-            self.last_feature_key = k
-            if k != want and want >= 0:
-                self.stale_ticks += 1
-            res_p, speed_p, tp_p = self._history.get(k) or self._prior(speed, tp)
-            visual.append(self._forecast(past, res_p, speed_p, tp_p))
+            past, waited, submitted = self._past(key, img, speed, tp)
+            visual.append(self._forecast(*past))
         elif feats in ("large", "gt"):
             visual.append(m.pool(self.large(img[None])))
         if feats in ("small", "async", "gt"):
             visual.append(m.pool(self._small(img[None])))
         res, _ = self._action(visual, speed, tp)
-        if self.engine is not None:
-            self._history[key] = (res, speed, tp)
-            for old in [h for h in self._history if h < key - 2000 * cfg.runtime.delta]:
-                del self._history[old]
         ctrl = self._control(res, float(obs.speed))
-        if self.engine is not None and not submitted:
-            # Frame t is needed delta from now: f_large starts on it once the control is out, in
-            # the slack of the tick, instead of competing with this tick's critical path.
-            self.engine.submit(key, img)
+        if self.engine is not None:
+            self._hand_over(key, img, res, speed, tp, submitted)
         self._latency.append(1000.0 * (time.perf_counter() - t0 - waited))
         self._cpu.append(1000.0 * (time.thread_time() - c0))
         self.waited_ms += 1000.0 * waited
         return ctrl
 
+    def _past(self, key: int, img: torch.Tensor, speed: torch.Tensor, tp: torch.Tensor):
+        """Async, at the tick of frame `key`: the forecaster's inputs (f_large of the frame of
+        t - delta, or the freshest one before it, with that frame's conditioning), the seconds
+        waited for them (off the clock), and whether frame `key` went to the worker already."""
+        cfg, stream = self.cfg, self.slot
+        waited, submitted = 0.0, False
+        if self._first_key is None:
+            self._first_key = key
+        want = key - int(round(cfg.runtime.delta * 1000.0))
+        if max(want, self._first_key) >= key:  # the route's first tick needs this very frame
+            self.engine.submit(key, img, stream)
+            submitted = True
+        if isinstance(self.engine, LargeEncoderProcess):
+            self.engine.poll()  # take in the results that arrived (on the clock)
+        if cfg.runtime.wait_for_past:
+            # The frame of t - delta was submitted delta ago in simulated time; the simulator
+            # runs faster than real time, so the worker may not have finished it yet, though in
+            # real time it would have (it takes far less than delta). Wait, off the clock.
+            tw = time.perf_counter()
+            if self.engine.wait_key(max(want, self._first_key), stream=stream):
+                self.waited_ticks += 1
+            waited = time.perf_counter() - tw
+        got = self.engine.lookup(want, stream)
+        if got is None:
+            tw = time.perf_counter()
+            self.engine.wait_any(stream=stream)
+            waited += time.perf_counter() - tw
+            got = self.engine.lookup(want, stream)
+        k, past = got
+        self.last_feature_key = k
+        if k != want and want >= 0:
+            self.stale_ticks += 1
+        res_p, speed_p, tp_p = self._history.get(k) or self._prior(speed, tp)
+        return (past, res_p, speed_p, tp_p), waited, submitted
+
+    def _hand_over(self, key: int, img: torch.Tensor, res: torch.Tensor, speed: torch.Tensor,
+                   tp: torch.Tensor, submitted: bool) -> None:
+        """Async, once the tick's control is out: keep its conditioning for the tick that reads
+        this frame's features, and hand frame `key` to the worker."""
+        self._history[key] = (res, speed, tp)
+        for old in [h for h in self._history if h < key - 2000 * self.cfg.runtime.delta]:
+            del self._history[old]
+        if not submitted:
+            # Frame t is needed delta from now: f_large starts on it once the control is out, in
+            # the slack of the tick, instead of competing with this tick's critical path.
+            self.engine.submit(key, img, self.slot)
+
     @torch.inference_mode()
     def act_batch(self, observations, slots) -> list:
-        """Sync variants: act() of every slot at once, one forward pass per part (f_large,
-        f_small, f_action) on the stacked frames."""
-        m = self.model
+        """act() of every slot at once, one forward pass per part (f_large, f_small, f_forecast,
+        f_action) on the stacked frames; async variants read each slot's own f_large stream, and
+        the worker encodes the frames of all slots together."""
+        m, n = self.model, len(observations)
         inputs = [_inputs(o) for o in observations]
         img = torch.stack([x[0] for x in inputs])
         speed = torch.cat([x[1] for x in inputs])
         tp = torch.cat([x[2] for x in inputs])
         feats = self._features()
         visual = []
-        if feats in ("large", "gt"):
+        then = None
+        if self.engine is not None:
+            keys = [int(round(o.time * 1000.0)) for o in observations]
+            pasts, submitted = [], []
+            for i, slot in enumerate(slots):
+                with self._in_slot(slot):
+                    past, waited, sub = self._past(keys[i], inputs[i][0], inputs[i][1], inputs[i][2])
+                    self.waited_ms += 1000.0 * waited
+                pasts.append(past)
+                submitted.append(sub)
+            past = [torch.cat([p[j] for p in pasts]) for j in range(4)]
+            visual.append(self._heads(self._forecast, past, n) if self.batch_exact else self._forecast(*past))
+
+            def then(i: int) -> None:
+                self._hand_over(keys[i], inputs[i][0], res[i:i + 1], inputs[i][1], inputs[i][2],
+                                submitted[i])
+        elif feats in ("large", "gt"):
             visual.append(m.pool(self.large(img)))
         if feats in ("small", "async", "gt"):
             visual.append(m.pool(self._small(img)))
         if self.batch_exact:
-            res = self._heads(self._action, [visual, speed, tp], len(observations))
+            res = self._heads(self._action, [visual, speed, tp], n)
         else:
             res, _ = self._action(visual, speed, tp)
-        return self._controls(res, observations, slots)
+        return self._controls(res, observations, slots, then)
 
     @staticmethod
     def _prior(speed: torch.Tensor, tp: torch.Tensor):

@@ -3,7 +3,9 @@ share of the agent's interpreter (no GIL contention with f_small, the forecaster
 model, which a worker thread has).
 
 Parent side: `LargeEncoderProcess`, with the interface of the worker-thread engine (`submit`,
-`lookup`, `wait_key`, `wait_any`, `reset`, `close`, `batch_sizes`, `dropped`). Child side: `main()`,
+`lookup`, `wait_key`, `wait_any`, `reset`, `close`, `batch_sizes`, `dropped`). Each takes a
+`stream`: one per route slot of a batched run, each with its own frame times, route (epoch) and
+cache; the child encodes the waiting frames of all streams in one batch. Child side: `main()`,
 run as `python -m eta_bench.agents.large_worker`; it talks over its stdin/stdout pipes with
 length-prefixed messages (multiprocessing.connection framing), so it works from the runner's
 daemonic worker processes too, which may not start multiprocessing children. The child exits when
@@ -27,26 +29,31 @@ from multiprocessing.connection import Connection
 import numpy as np
 import torch
 
-_HEADER = struct.Struct("<qqqq")  # epoch, frame key [ms], wanted key [ms] (the consumer's latest), seq
+_HEADER = struct.Struct("<qqqqq")  # stream, epoch, frame key [ms], wanted key [ms] (the consumer's latest), seq
 _SEQ = struct.Struct("<q")  # each frame slot starts with the sequence number of the frame in it
 SLOTS = 64  # frames in the shared ring; a frame older than SLOTS submits is dropped as stale
 
 
-def select_batch(pending: collections.deque, epoch: int, want: float, max_batch: int) -> tuple[list, int]:
-    """Takes the next batch off `pending` (items (epoch, key, image), oldest first) -> (batch of
-    (key, image), frames dropped). Frames of an older epoch (route) are dropped, and so is every
-    frame at or before `want` except the newest of them: it alone can still be the freshest usable
-    frame for some tick."""
-    stale = [i for i, (e, k, _) in enumerate(pending) if e == epoch and k <= want]
-    drop = set(stale[:-1]) | {i for i, (e, _, _) in enumerate(pending) if e != epoch}
+def select_batch(pending: collections.deque, epochs: dict, wants: dict, max_batch: int) -> tuple[list, int]:
+    """Takes the next batch off `pending` (items (stream, epoch, key, image), oldest first) ->
+    (batch of (stream, key, image), frames dropped). `epochs` and `wants` hold each stream's
+    current route and latest wanted key. A stream's frames of an older epoch (route) are dropped,
+    and so is every frame at or before its `want` except the newest of them: it alone can still be
+    the freshest usable frame for some tick."""
+    drop = set()
+    for stream in {item[0] for item in pending}:
+        epoch, want = epochs.get(stream, 0), wants.get(stream, -math.inf)
+        mine = [(i, e, k) for i, (st, e, k, _) in enumerate(pending) if st == stream]
+        drop |= {i for i, e, _ in mine if e != epoch}
+        drop |= set([i for i, e, k in mine if e == epoch and k <= want][:-1])
     if drop:
         kept = [item for i, item in enumerate(pending) if i not in drop]
         pending.clear()
         pending.extend(kept)
     batch = []
     while pending and len(batch) < max_batch:
-        _, k, img = pending.popleft()
-        batch.append((k, img))
+        stream, _, k, img = pending.popleft()
+        batch.append((stream, k, img))
     return batch, len(drop)
 
 
@@ -79,9 +86,9 @@ class LargeEncoderProcess:
                  max_batch: int = 8, threads: int = 1, nice: int = 0, start_timeout: float = 120.0,
                  jit: bool = True):
         self.max_batch = max_batch
-        self._cache: dict[int, torch.Tensor] = {}
-        self._want = -math.inf
-        self._epoch = 0
+        self._caches: dict[int, dict[int, torch.Tensor]] = collections.defaultdict(dict)  # by stream
+        self._wants: dict[int, float] = collections.defaultdict(lambda: -math.inf)
+        self._epochs: dict[int, int] = collections.defaultdict(int)
         self._seq = 0
         self.batch_sizes: list[int] = []
         self.dropped = 0
@@ -127,13 +134,14 @@ class LargeEncoderProcess:
             os.unlink(ring_path)  # both sides hold the mapping; nothing is left behind on a crash
 
     # --- the parent's side ---
-    def reset(self) -> None:
-        """A new route: frame times restart; results of the old route are discarded on arrival."""
-        self._epoch += 1
-        self._cache.clear()
-        self._want = -math.inf
+    def reset(self, stream: int = 0) -> None:
+        """A new route on `stream`: its frame times restart; results of its old route are
+        discarded on arrival."""
+        self._epochs[stream] += 1
+        self._caches[stream].clear()
+        self._wants[stream] = -math.inf
 
-    def submit(self, key: int, image: torch.Tensor) -> None:
+    def submit(self, key: int, image: torch.Tensor, stream: int = 0) -> None:
         if tuple(image.shape) != self.shape or image.dtype != torch.uint8:
             raise ValueError(f"f_large worker takes uint8 frames of shape {self.shape}, "
                              f"got {image.dtype} {tuple(image.shape)}")
@@ -142,9 +150,9 @@ class LargeEncoderProcess:
         self._ring[at:at + _SEQ.size] = _SEQ.pack(-1)  # being written
         self._ring[at + _SEQ.size:at + self._slot] = np.ascontiguousarray(image.numpy()).data.cast("B")
         self._ring[at:at + _SEQ.size] = _SEQ.pack(seq)
-        want = self._want if self._want != -math.inf else -(1 << 62)
+        want = self._wants[stream] if self._wants[stream] != -math.inf else -(1 << 62)
         try:
-            self._out.send_bytes(_HEADER.pack(self._epoch, key, int(want), seq))
+            self._out.send_bytes(_HEADER.pack(stream, self._epochs[stream], key, int(want), seq))
         except OSError as exc:
             raise RuntimeError(f"f_large worker process is gone (exit code {self._proc.poll()})") from exc
 
@@ -153,27 +161,28 @@ class LargeEncoderProcess:
         while self._in.poll(0):
             self._receive()
 
-    def lookup(self, want: int) -> tuple[int, torch.Tensor] | None:
+    def lookup(self, want: int, stream: int = 0) -> tuple[int, torch.Tensor] | None:
         """The features of frame `want`; else the newest frame before it; else the earliest one
         cached (the first ticks of a route); None if nothing is cached yet."""
         self.poll()
-        self._want = max(self._want, want)
-        return pick_cached(self._cache, want)
+        self._wants[stream] = max(self._wants[stream], want)
+        return pick_cached(self._caches[stream], want)
 
-    def wait_any(self, timeout: float = 60.0) -> None:
+    def wait_any(self, timeout: float = 60.0, stream: int = 0) -> None:
         self.poll()
         deadline = time.perf_counter() + timeout
-        while not self._cache:
+        while not self._caches[stream]:
             self._block(deadline, "produced nothing")
 
-    def wait_key(self, key: int, timeout: float = 60.0) -> bool:
+    def wait_key(self, key: int, timeout: float = 60.0, stream: int = 0) -> bool:
         """Block until frame `key` (submitted earlier) is encoded; False if it already was."""
-        self._want = max(self._want, key)
+        self._wants[stream] = max(self._wants[stream], key)
         self.poll()
-        if key in self._cache:
+        cache = self._caches[stream]
+        if key in cache:
             return False
         deadline = time.perf_counter() + timeout
-        while key not in self._cache:
+        while key not in cache:
             self._block(deadline, f"did not encode frame {key} ms")
         return True
 
@@ -211,15 +220,15 @@ class LargeEncoderProcess:
         if msg.get("error"):
             raise RuntimeError(f"f_large worker process failed: {msg['error']}")
         self.dropped += msg["dropped"]
-        if not msg["keys"]:
+        if not msg["frames"]:
             return
-        self.batch_sizes.append(len(msg["keys"]))
-        self._frames += len(msg["keys"])
+        self.batch_sizes.append(len(msg["frames"]))
+        self._frames += len(msg["frames"])
         self._busy_s += msg["seconds"]
-        if msg["epoch"] == self._epoch:
-            feats = torch.from_numpy(msg["features"])
-            for k, f in zip(msg["keys"], feats):
-                self._cache[k] = f[None]
+        feats = torch.from_numpy(msg["features"])
+        for (stream, epoch, k), f in zip(msg["frames"], feats):
+            if epoch == self._epochs[stream]:
+                self._caches[stream][k] = f[None]
 
 # --- the child's side -------------------------------------------------------------------------------
 
@@ -245,21 +254,23 @@ def _child(inp: Connection, out: Connection) -> None:
         return
     out.send_bytes(pickle.dumps({"ready": True, "pid": os.getpid()}))
     pending: collections.deque = collections.deque()
-    epoch, want, lost = 0, -math.inf, 0
+    epochs: dict[int, int] = {}  # each stream's current route
+    wants: dict[int, float] = {}  # each stream's latest wanted key in that route
+    lost = 0
 
     def take(raw: bytes) -> None:
-        nonlocal epoch, want, lost
-        e, k, w, seq = _HEADER.unpack(raw)
+        nonlocal lost
+        st, e, k, w, seq = _HEADER.unpack(raw)
         at = (seq % SLOTS) * slot
         before = _SEQ.unpack_from(ring, at)[0]
         img = torch.frombuffer(bytearray(ring[at + _SEQ.size:at + slot]), dtype=torch.uint8).view(shape)
         if not before == _SEQ.unpack_from(ring, at)[0] == seq:  # overwritten: the parent ran SLOTS frames ahead
             lost += 1
             return
-        if e > epoch:
-            epoch, want = e, -math.inf
-        want = max(want, w)
-        pending.append((e, k, img))
+        if e > epochs.get(st, -1):
+            epochs[st], wants[st] = e, -math.inf
+        wants[st] = max(wants[st], w)
+        pending.append((st, e, k, img))
 
     with torch.inference_mode():
         while True:
@@ -270,15 +281,16 @@ def _child(inp: Connection, out: Connection) -> None:
                     take(inp.recv_bytes())
             except EOFError:
                 return
-            batch, dropped = select_batch(pending, epoch, want, max_batch)
+            batch, dropped = select_batch(pending, epochs, wants, max_batch)
             dropped, lost = dropped + lost, 0
             if not batch:
-                out.send_bytes(pickle.dumps({"epoch": epoch, "keys": [], "dropped": dropped}))
+                out.send_bytes(pickle.dumps({"frames": [], "dropped": dropped}))
                 continue
             t0 = time.perf_counter()
-            feats = pool2x2(vit(torch.stack([img for _, img in batch])), grid)
+            feats = pool2x2(vit(torch.stack([img for _, _, img in batch])), grid)
             seconds = time.perf_counter() - t0
-            out.send_bytes(pickle.dumps({"epoch": epoch, "keys": [k for k, _ in batch], "dropped": dropped,
+            frames = [(st, epochs[st], k) for st, k, _ in batch]
+            out.send_bytes(pickle.dumps({"frames": frames, "dropped": dropped,
                                          "features": feats.numpy(), "seconds": seconds},
                                         protocol=pickle.HIGHEST_PROTOCOL))
 

@@ -64,7 +64,8 @@ def test_async_critical_path_never_calls_the_large_encoder_thread_worker():
             key, deadline = int(round(obs.time * 1000)), time.monotonic() + 10.0
             while time.monotonic() < deadline:
                 with agent.engine._cv:
-                    if agent.engine._cache and max(agent.engine._cache) >= key:
+                    cache = agent.engine._caches[0]
+                    if cache and max(cache) >= key:
                         break
                 time.sleep(0.002)
         assert len(agent.large.calls) > 0  # the worker did encode
@@ -498,49 +499,61 @@ def test_the_forecaster_reads_the_agents_own_prediction_of_half_a_second_ago():
     assert not torch.equal(fed[20][2], fed[21][2])
 
 
-def _same_weights(name):
-    a = _agent(name)
-    b = make_agent(name, a.cfg, checkpoint=False)
-    b.model.load_state_dict(a.model.state_dict())
-    return a, b
+_SLOT_FIGURES = ("stale_ticks",)  # waited_ticks: whether the worker was done yet, timing
 
 
-@pytest.mark.parametrize("name", [n for n in eta.VARIANTS
-                                  if not eta.load_config(n).is_async])
-def test_act_batch_gives_each_slot_the_controls_of_act_bit_for_bit(name):
+@pytest.mark.parametrize("name,worker", [(n, None) for n in eta.VARIANTS] + [("async", "thread")])
+def test_act_batch_gives_each_slot_the_controls_of_act_bit_for_bit(name, worker):
     """Three slots on three frame streams, slot 1 starting a new route halfway: act_batch's
-    controls, paths and latency-free figures equal those of one agent per route calling act()."""
-    batched, _ = _same_weights(name)
-    streams = [list(eta.synthetic_observations(16, seed=s)) for s in range(4)]
+    controls, paths and latency-free figures equal those of one agent per route calling act().
+    Async variants: one f_large worker serves the three slots' streams (each slot reads the
+    features of its own frame of t - 0.5 s)."""
+    def same_weights():  # the process worker copies f_large's weights when it starts
+        torch.manual_seed(7)
+        return _agent(name, worker)
+
+    batched = same_weights()
+    streams = [list(eta.synthetic_observations(24, seed=s)) for s in range(4)]
     singles = []
-    for k in range(3):
-        s = make_agent(name, batched.cfg, checkpoint=False)
-        s.model.load_state_dict(batched.model.state_dict())
-        s.reset(None)
-        singles.append(s)
-        batched.reset_slot(k, None)
-    for t in range(16):
-        if t == 8:  # slot 1's route ends; the next one starts on another stream
-            batched.reset_slot(1, None)
-            singles[1].reset(None)
-            streams[1] = streams[3][:8] * 2
-        obs = [streams[k][t] for k in range(3)]
-        got = batched.act_batch(obs, [0, 1, 2])
+    try:
         for k in range(3):
-            want = singles[k].act(obs[k])
-            assert np.array_equal(got[k], want), (name, t, k)
-            assert np.array_equal(batched.predicted_paths[k], singles[k].predicted_path)
+            s = same_weights()
+            assert all(torch.equal(v, batched.model.state_dict()[n]) for n, v in s.model.state_dict().items())
+            s.reset(None)
+            singles.append(s)
+            batched.reset_slot(k, None)
+        for t in range(24):
+            if t == 12:  # slot 1's route ends; the next one starts on another stream
+                batched.reset_slot(1, None)
+                singles[1].reset(None)
+                streams[1] = streams[3][:12] * 2
+            obs = [streams[k][t] for k in range(3)]
+            got = batched.act_batch(obs, [0, 1, 2])
+            for k in range(3):
+                want = singles[k].act(obs[k])
+                assert np.array_equal(got[k], want), (name, t, k)
+                assert np.array_equal(batched.predicted_paths[k], singles[k].predicted_path)
+                if batched.cfg.is_async:
+                    assert batched._slot_states[k]["last_feature_key"] == singles[k].last_feature_key
+        for k in range(3):
+            mine, alone = batched.info_slot(k), singles[k].info()
+            assert {f: mine.get(f) for f in _SLOT_FIGURES} == {f: alone.get(f) for f in _SLOT_FIGURES}
+        if batched.cfg.is_async:
+            assert max(batched.engine.batch_sizes) > 1  # the slots' frames went in together
+    finally:
+        for a in [batched, *singles]:
+            a.close()
 
 
-def test_async_variants_are_batched_through_one_agent_per_slot():
+def test_every_variant_is_batched_through_act_batch():
     from eta_bench.runner import has_act_batch
 
-    agent = _agent("async")
-    try:
-        assert not has_act_batch(agent)  # one f_large stream per agent: the runner's fallback
-    finally:
-        agent.close()
-    assert has_act_batch(_agent("base")) and has_act_batch(_agent("mlp"))
+    for name in ("async", "base", "mlp"):
+        agent = _agent(name)
+        try:
+            assert has_act_batch(agent), name
+        finally:
+            agent.close()
 
 
 def test_a_slot_whose_controller_fails_is_that_slots_result_only(monkeypatch):
