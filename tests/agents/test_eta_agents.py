@@ -502,7 +502,10 @@ def test_the_forecaster_reads_the_agents_own_prediction_of_half_a_second_ago():
 _SLOT_FIGURES = ("stale_ticks",)  # waited_ticks: whether the worker was done yet, timing
 
 
-@pytest.mark.parametrize("name,worker", [(n, None) for n in eta.VARIANTS] + [("async", "thread")])
+# Async variants on the thread worker (a process worker per agent costs seconds to start); the
+# process worker on async itself.
+@pytest.mark.parametrize("name,worker", [(n, "thread" if eta.load_config(n).is_async else None)
+                                         for n in eta.VARIANTS] + [("async", "process")])
 def test_act_batch_gives_each_slot_the_controls_of_act_bit_for_bit(name, worker):
     """Three slots on three frame streams, slot 1 starting a new route halfway: act_batch's
     controls, paths and latency-free figures equal those of one agent per route calling act().
