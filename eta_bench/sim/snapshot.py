@@ -287,6 +287,9 @@ class SnapshotBuilder:
         self.stop_signs = tuple(StopSignState(tuple(ss.lane), float(ss.s)) for ss in world.stop_signs)
         self._prev: dict[int, tuple[int, float, float, float]] = {}  # id -> (tick, vx, vy, yaw)
         self._light_since: dict[int, tuple[str, float]] = {}
+        # id -> (x, y, heading, lane): a standing walker or prop keeps its lane (a parking strip
+        # holds dozens of parked props, and the look-up is the snapshot's dearest part)
+        self._object_lane: dict[int, tuple[float, float, float, LaneIndex | None]] = {}
         self.observe_lights(world)
 
     def observe_lights(self, world) -> None:
@@ -318,9 +321,15 @@ class SnapshotBuilder:
 
     def _walker_lane(self, a):
         """The lane a walker or prop stands on (centre within the lane's width), else None."""
-        li = self.road.closest_lane(a.position, float(a.heading))
-        ln = self.road.lane(li)
-        return li if ln.on_lane(a.position, WALKER_LANE_MARGIN) else None
+        x, y, h = float(a.position[0]), float(a.position[1]), float(a.heading)
+        key = id(a)
+        known = self._object_lane.get(key)
+        if known is not None and known[:3] == (x, y, h):
+            return known[3]
+        li = self.road.closest_lane(a.position, h)
+        lane = li if self.road.lane(li).on_lane(a.position, WALKER_LANE_MARGIN) else None
+        self._object_lane[key] = (x, y, h, lane)
+        return lane
 
     def build(self, world) -> Snapshot:
         from eta_bench.sim import actors as ac

@@ -242,3 +242,30 @@ def test_route_lanes_follow_the_two_ways_flag():
     assert during.points is before.points
     env.world.two_ways = False
     assert set(env.observation((), privileged=True).snapshot.route.lanes) == own
+
+
+def _lane_now(road, a):
+    li = road.closest_lane(a.position, float(a.heading))
+    return li if road.lane(li).on_lane(a.position, sn.WALKER_LANE_MARGIN) else None
+
+
+def test_a_standing_props_lane_is_kept_and_a_moved_one_is_looked_up_again():
+    """ParkingExit's strip holds dozens of parked props: their lanes are looked up once, and
+    again when a prop moves (a walker walks, a prop is pushed)."""
+    env = _env("ParkingExit")
+    world = env.world
+    obs = _drive(env, 2)
+    objects = list(world.road.objects)
+    assert len(objects) >= 10
+    road = obs.snapshot.road
+    by_id = {a.actor_id: a for a in obs.snapshot.actors}
+    for o in objects:
+        assert by_id[int(o.actor_id)].lane == _lane_now(road, o)
+    off = objects[0]
+    target = next(ln for li, ln in road.lanes.items()
+                  if li != _lane_now(road, off) and ln.junction < 0 and ln.length > 20.0)
+    off.position = np.array(target.position(target.length / 2, 0.0))
+    off.heading = target.heading_at(target.length / 2)
+    obs = env.observation((), privileged=True)
+    moved = next(a for a in obs.snapshot.actors if a.actor_id == int(off.actor_id))
+    assert moved.lane == _lane_now(road, off) == target.index
