@@ -513,6 +513,9 @@ def iter_local_batched(tasks: list[tuple[RouteSpec, int, str | None]], cfg: RunC
     ctx = pool.context()
     jobs = {i: t for i, t in enumerate(tasks)}
     queue = collections.deque(jobs)
+    # A worker drives up to `batch` routes tick by tick together, so each takes up to `batch`
+    # times its own wall time: the limit of a route grows with them.
+    limit = cfg.route_timeout * cfg.batch
 
     def start():
         current = ctx.Value("q", -1, lock=False)
@@ -548,10 +551,11 @@ def iter_local_batched(tasks: list[tuple[RouteSpec, int, str | None]], cfg: RunC
                     route, k, _ = jobs[i]
                     yield route, k, EpisodeLog.from_dict(logd)
                     continue
-                late = [i for i, t0 in w.task.items() if time.monotonic() - t0 > cfg.route_timeout]
+                late = [i for i, t0 in w.task.items() if time.monotonic() - t0 > limit]
                 if why is None and w.proc.is_alive() and not late:
                     continue
-                why = why or (f"agent exceeded the per-route wall-clock limit of {cfg.route_timeout:.0f} s"
+                why = why or (f"agent exceeded the per-route wall-clock limit of {limit:.0f} s "
+                              f"({cfg.route_timeout:.0f} s a route, {cfg.batch} routes a tick)"
                               if w.proc.is_alive() else pool.DIED)
                 if why == pool.DIED:
                     why = "worker process died"

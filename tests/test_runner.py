@@ -81,6 +81,19 @@ def test_a_failing_agent_gets_agent_crashed_and_the_run_goes_on(tmp_path, which)
         assert {"raise": "boom", "nan": "non-finite", "range": "out-of-range"}[which] in detail
 
 
+def test_in_a_batch_a_routes_wall_clock_limit_grows_with_the_batch(tmp_path):
+    """B routes a tick take up to B times a route's wall time: the limit is --route-timeout x B."""
+    agent = tmp_path / "bad_hang.py"
+    agent.write_text(BAD_AGENTS.format(which=repr("hang")))
+    routes = tuple(r.route_id for r in load_suite("smoke").routes[:2])
+    s = run(RunConfig(agent=str(agent), suite="smoke", routes=routes, out=str(tmp_path / "o"),
+                      route_timeout=2.0, batch=2, progress=False))
+    recs = load_results(s.results)["_checkpoint"]["records"]
+    assert [r["status"] for r in recs] == ["Failed - Agent crashed"] * 2
+    for r in recs:
+        assert "limit of 4 s (2 s a route, 2 routes a tick)" in r["eta_bench"]["detail"]
+
+
 @pytest.mark.slow  # cruise is pinned by the obstacles of these routes until the tick cap
 def test_workers_give_the_same_results_as_serial(tmp_path):
     routes = KILL_ROUTES  # the four smoke routes cruise ends soonest
