@@ -734,8 +734,8 @@ RAY_CHUNK_BATCHES = 2  # a Ray task of a batched run holds this many batches of 
 
 def _iter_ray_batched(ray, actor_cls, tasks, cfg: RunConfig, agent_name: str):
     """Batched runs on Ray: each actor task drives a chunk of routes in lockstep (slots refilled
-    within the chunk). An actor that dies or outlives the chunk's limit (route_timeout per batch
-    of the chunk) costs the chunk's routes; an agent that raises costs its route only."""
+    within the chunk). An actor that dies or outlives the chunk's limit (route_timeout x batch per
+    batch of the chunk) costs the chunk's routes; an agent that raises costs its route only."""
     size = cfg.batch * RAY_CHUNK_BATCHES
     chunks = collections.deque(tasks[i:i + size] for i in range(0, len(tasks), size))
     free = [actor_cls.remote(cfg.agent, cfg.latency) for _ in range(max(1, min(cfg.workers, len(chunks))))]
@@ -745,7 +745,8 @@ def _iter_ray_batched(ray, actor_cls, tasks, cfg: RunConfig, agent_name: str):
             while chunks and free:
                 actor, chunk = free.pop(), chunks.popleft()
                 msg = [(route.to_dict(), k, video) for route, k, video in chunk]
-                limit = cfg.route_timeout * -(-len(chunk) // cfg.batch) + RAY_START_S
+                # each batch of the chunk: B routes a tick, each up to B times its own time
+                limit = cfg.route_timeout * cfg.batch * -(-len(chunk) // cfg.batch) + RAY_START_S
                 running[actor.drive_many.remote(msg, cfg.batch)] = (actor, chunk, time.monotonic(), limit)
             done, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
             for ref in done:
