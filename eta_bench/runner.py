@@ -513,6 +513,9 @@ def iter_local_batched(tasks: list[tuple[RouteSpec, int, str | None]], cfg: RunC
     ctx = pool.context()
     jobs = {i: t for i, t in enumerate(tasks)}
     queue = collections.deque(jobs)
+    # A worker drives up to `batch` routes tick by tick together, so each takes up to `batch`
+    # times its own wall time: the limit of a route grows with them.
+    limit = cfg.route_timeout * cfg.batch
 
     def start():
         current = ctx.Value("q", -1, lock=False)
@@ -548,10 +551,11 @@ def iter_local_batched(tasks: list[tuple[RouteSpec, int, str | None]], cfg: RunC
                     route, k, _ = jobs[i]
                     yield route, k, EpisodeLog.from_dict(logd)
                     continue
-                late = [i for i, t0 in w.task.items() if time.monotonic() - t0 > cfg.route_timeout]
+                late = [i for i, t0 in w.task.items() if time.monotonic() - t0 > limit]
                 if why is None and w.proc.is_alive() and not late:
                     continue
-                why = why or (f"agent exceeded the per-route wall-clock limit of {cfg.route_timeout:.0f} s"
+                why = why or (f"agent exceeded the per-route wall-clock limit of {limit:.0f} s "
+                              f"({cfg.route_timeout:.0f} s a route, {cfg.batch} routes a tick)"
                               if w.proc.is_alive() else pool.DIED)
                 if why == pool.DIED:
                     why = "worker process died"
@@ -730,8 +734,8 @@ RAY_CHUNK_BATCHES = 2  # a Ray task of a batched run holds this many batches of 
 
 def _iter_ray_batched(ray, actor_cls, tasks, cfg: RunConfig, agent_name: str):
     """Batched runs on Ray: each actor task drives a chunk of routes in lockstep (slots refilled
-    within the chunk). An actor that dies or outlives the chunk's limit (route_timeout per batch
-    of the chunk) costs the chunk's routes; an agent that raises costs its route only."""
+    within the chunk). An actor that dies or outlives the chunk's limit (route_timeout x batch per
+    batch of the chunk) costs the chunk's routes; an agent that raises costs its route only."""
     size = cfg.batch * RAY_CHUNK_BATCHES
     chunks = collections.deque(tasks[i:i + size] for i in range(0, len(tasks), size))
     free = [actor_cls.remote(cfg.agent, cfg.latency) for _ in range(max(1, min(cfg.workers, len(chunks))))]
@@ -741,7 +745,8 @@ def _iter_ray_batched(ray, actor_cls, tasks, cfg: RunConfig, agent_name: str):
             while chunks and free:
                 actor, chunk = free.pop(), chunks.popleft()
                 msg = [(route.to_dict(), k, video) for route, k, video in chunk]
-                limit = cfg.route_timeout * -(-len(chunk) // cfg.batch) + RAY_START_S
+                # each batch of the chunk: B routes a tick, each up to B times its own time
+                limit = cfg.route_timeout * cfg.batch * -(-len(chunk) // cfg.batch) + RAY_START_S
                 running[actor.drive_many.remote(msg, cfg.batch)] = (actor, chunk, time.monotonic(), limit)
             done, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
             for ref in done:
