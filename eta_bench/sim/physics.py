@@ -11,8 +11,11 @@ the result; every other actor keeps its kinematic pose bit for bit.
   (infinite mass). Debris is flat, as in CARLA: no body, no contact.
 - Traffic cars are dynamic (1.5 t): pushed, they take the velocity along their heading.
 - Pedestrians and bicycles that are hit stop for good, and lie flat (no body) from then on.
-- Contacts involve the ego only: other pairs keep highway-env's own behaviour, so the world does
-  not change with where the ego happens to be.
+- The ego's contacts are resolved here. Other pairs keep highway-env's contact test, which moves
+  two overlapping bodies apart by the overlap, but not its momentum, which it leaves where it was
+  (a shoved car slid on by the overlap each tick while its speed stayed 0, and the car that shoved
+  it kept its speed): `exchange_momentum` gives them the inelastic exchange along the line of
+  centres that the ego's contacts get. Neither depends on where the ego happens to be.
 
 The broad phase keeps it cheap: only actors within a few metres of the ego become bodies, and
 pymunk runs only on ticks where the ego's box (inflated by 2 cm) overlaps one of them.
@@ -61,6 +64,38 @@ def is_solid(actor) -> bool:
 def is_fixed(actor) -> bool:
     """Never moves: a static prop or a hand-braked car."""
     return isinstance(actor, ac.StaticProp) or bool(getattr(actor, "hand_brake", False))
+
+
+def _mass(actor) -> float:
+    """[kg]; infinite for what never moves."""
+    if is_fixed(actor) or not isinstance(actor, ac.Vehicle):
+        return math.inf
+    return MASS.get(ac.actor_kind(actor), MASS["vehicle"])
+
+
+def exchange_momentum(a, b) -> None:
+    """Two traffic bodies that highway-env found touching: if they close on each other along the
+    line of centres, the closing part of their velocities becomes a common one (an inelastic
+    contact, frictionless: the parts across that line are kept), and each takes the result along
+    its heading, as the ego's contacts do."""
+    ma, mb = _mass(a), _mass(b)
+    if math.isinf(ma) and math.isinf(mb):
+        return
+    d = np.asarray(b.position, dtype=float) - np.asarray(a.position, dtype=float)
+    dist = float(np.hypot(d[0], d[1]))
+    if dist < 1e-9:
+        return
+    n = d / dist
+    va = float(getattr(a, "speed", 0.0)) * np.array([math.cos(a.heading), math.sin(a.heading)])
+    vb = float(getattr(b, "speed", 0.0)) * np.array([math.cos(b.heading), math.sin(b.heading)])
+    closing = float((va - vb) @ n)
+    if closing <= 0.0:
+        return
+    # a's share of the closing speed it loses; b gains the rest (infinite mass: all or none)
+    share_a = 1.0 if math.isinf(mb) else 0.0 if math.isinf(ma) else mb / (ma + mb)
+    for car, v in ((a, va - share_a * closing * n), (b, vb + (1.0 - share_a) * closing * n)):
+        if not math.isinf(_mass(car)):
+            car.speed = max(0.0, float(v[0] * math.cos(car.heading) + v[1] * math.sin(car.heading)))
 
 
 def _wrap(a: float) -> float:

@@ -11,6 +11,7 @@ from highway_env.road.lane import CircularLane, StraightLane
 from highway_env.road.road import Road
 
 from eta_bench.sim import actors as ac
+from eta_bench.sim import physics
 from eta_bench.sim import roads
 from eta_bench.sim import scene as sc
 from eta_bench.sim.traffic import BackgroundTraffic, FlowCar, safe_speed
@@ -309,7 +310,11 @@ class _Road(Road):
         near = d <= (diag[:len(vs), None] + diag[None, :]) / 2 + speed[:, None] * dt + 1e-6
         for i, j in zip(*np.nonzero(near)):
             if j > i:  # the pairs highway-env's loops visit, in their order
-                vs[i].handle_collisions(allv[j], dt)
+                a, b = vs[i], allv[j]
+                before = (a.impact, b.impact)
+                a.handle_collisions(b, dt)
+                if (a.impact is not before[0] or b.impact is not before[1]) and j < len(vs):
+                    physics.exchange_momentum(a, b)  # highway-env moved them apart, not their momentum
 
 class World:
     """What a scenario builder fills and the env steps. Builders call the add_* methods."""
