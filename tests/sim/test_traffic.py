@@ -162,7 +162,9 @@ def test_set_max_speed_caps_every_background_car():
     env.world.background.set_max_speed(4.0)
     _drive(env, 12.0, speed=10.0)
     cars = _bg(env.world)
-    assert cars and max(v.speed for v in cars) <= 4.0 + 0.05
+    # A car the cap found faster than the one ahead shoves it a little (the shove moves speed
+    # too, tests/sim/test_traffic_contacts.py); IDM brings that one back to the cap slowly.
+    assert cars and max(v.speed for v in cars) <= 4.0 + 0.1
     assert max(v.target_speed for v in cars) <= 4.0
 
 
