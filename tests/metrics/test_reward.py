@@ -51,6 +51,9 @@ def test_penalty_reward_charges_each_infraction_and_no_progress_off_the_lanes():
     assert _rewards("penalty") == pytest.approx([10.0, 10.0, -30.0, 0.0])
     assert infraction_cost(Event(0, EventKind.COLLISION_PEDESTRIAN, 0.0, 0.0)) == pytest.approx(50.0)
     assert infraction_cost(Event(0, EventKind.MIN_SPEED, 0.0, 0.0)) == 0.0
+    # Kinds without a penalty factor (the route just ends) cost nothing either.
+    for kind in (EventKind.ROUTE_DEVIATION, EventKind.BLOCKED, EventKind.ROUTE_TIMEOUT):
+        assert infraction_cost(Event(0, kind, 0.0, 0.0)) == 0.0
 
 
 def test_unknown_reward_is_named():

@@ -82,6 +82,11 @@ def test_outside_route_metres_stored_or_parsed():
     assert S.record_outside_route_m(b2d(infractions={"outside_route_lanes": [msg]})) == 12.5
     assert S.record_outside_route_m(b2d()) == 0.0
     assert S.record_outside_route_m({**b2d(), "eta_bench": {"outside_route_m": 3.0}}) == 3.0
+    r = b2d()
+    del r["infractions"]["outside_route_lanes"]
+    assert S.record_outside_route_m(r) == 0.0
+    del r["infractions"]
+    assert S.record_outside_route_m(r) == 0.0
 
 
 # --- Traffic_Signs credit: RC strictly past (first junction + 8 m) / length --------------------
@@ -142,3 +147,53 @@ def test_suite_score_to_dict():
     assert d["missing_routes"] == ["4", "5"] and isinstance(d["missing_routes"], list)
     assert d["n_missing"] == 2 and d["driving_score"] == pytest.approx(100.0 / 3)
     assert set(d) == {f.name for f in S.SuiteScore.__dataclass_fields__.values()}
+
+
+# --- the suite aggregate's other fields -------------------------------------------------------
+
+def test_ability_success_counts_each_route_once_and_credits_no_junction():
+    # Three Accident routes (Overtaking), two successes -> 66.67 %; one HardBreakRoute failure
+    # (Emergency_Brake) -> 0 %. A T_Junction route past its junction but blocked: Traffic_Signs
+    # credit for the ability, but not a success.
+    ok = [b2d(route_id=f"RouteScenario_{i}_rep0", name="Accident_1") for i in (1, 2)]
+    bad = b2d(route_id="RouteScenario_3_rep0", name="Accident_1", rc=40.0)
+    bad["status"] = "Failed - Agent got blocked"
+    brake = b2d(route_id="RouteScenario_4_rep0", name="HardBreakRoute_1", rc=50.0)
+    brake["status"] = "Failed - Agent got blocked"
+    ts = _ts(60.0)
+    ts["status"] = "Failed - Agent got blocked"
+    s = S.suite_scores([*ok, bad, brake, ts], n_routes=6)
+    assert s.ability_success["Overtaking"] == pytest.approx(200.0 / 3)
+    assert s.ability_success["Emergency_Brake"] == 0.0
+    assert s.ability_success["Traffic_Signs"] == 0.0 and s.abilities["Traffic_Signs"] == 100.0
+    assert s.ability_success["Merging"] is None
+    assert s.n_routes == 6 and s.n_evaluated == 5
+
+
+def test_large_encoder_throughput_is_the_mean_over_routes_that_report_it():
+    def fps(i, v):
+        r = b2d(route_id=f"RouteScenario_{i}_rep0")
+        r["eta_bench"] = {"latency": {"mean_ms": 10.0, "mode": "async",
+                                      **({} if v is None else {"large_encoder_frames_per_s": v})}}
+        return r
+    s = S.suite_scores([fps(1, 4.0), fps(2, 8), fps(3, None)], n_routes=3)
+    assert s.large_fps == 6.0 and isinstance(s.large_fps, float)
+    assert S.suite_scores([fps(1, None)], n_routes=1).large_fps is None
+    assert S.suite_scores([b2d()], n_routes=1).large_fps is None
+
+
+def test_outside_lanes_has_no_per_km_rate():
+    s = S.suite_scores([b2d()], n_routes=1)
+    assert "outside_route_lanes" not in s.infractions_per_km
+    assert set(s.infractions_per_km) == set(T.INFRACTION_KEYS) - {"outside_route_lanes"}
+
+
+def test_bad_suite_arguments_are_named():
+    with pytest.raises(ValueError, match="comfort_mode must be one of .* not 'x'"):
+        S.suite_scores([b2d()], n_routes=1, comfort_mode="x")
+    with pytest.raises(ValueError, match="0 records but the suite has 0 routes"):
+        S.suite_scores([], n_routes=0)
+    # The duplicate message names at most five routes.
+    dup = [b2d(route_id=f"RouteScenario_{i}_rep{k}") for i in range(6) for k in (0, 1)]
+    with pytest.raises(ValueError, match=r"route\(s\) \['0', '1', '2', '3', '4'\]:"):
+        S.suite_scores(dup, n_routes=20)
