@@ -151,3 +151,33 @@ def test_errors():
         suite_scores([rec(1, "Accident", 1.0), rec(1, "Accident", 2.0)], n_routes=3)
     with pytest.raises(ValueError, match="routes"):
         suite_scores([rec(1, "Accident", 1.0), rec(2, "Accident", 2.0)], n_routes=1)
+
+
+def test_every_suite_field_of_two_routes_by_hand():
+    # Route 1: a success, RC 100, IP 1. Route 2: blocked at RC 60 with IP 0.5 (DS 30), 250 m of
+    # route driven outside the lanes. Means over N = 2; sample stds: RC sqrt(20^2 + 20^2) = 28.28,
+    # IP sqrt(0.25^2 + 0.25^2) = 0.3536, DS sqrt(35^2 + 35^2) = 49.50.
+    good = rec(1, "Accident", 100.0, comfort=1.0, latency=40.0)
+    bad = rec(2, "Accident", 30.0, rc=60.0, ip=0.5, status=BLOCKED, comfort=0.5, latency=20.0)
+    bad["eta_bench"]["outside_route_m"] = 250.0
+    s = suite_scores([good, bad], n_routes=2, comfort_mode="physical")
+    assert (s.driving_score, s.route_completion, s.infraction_penalty) == (65.0, 80.0, 0.75)
+    assert s.driving_score_std == pytest.approx(math.sqrt(2 * 35.0 ** 2))
+    assert s.route_completion_std == pytest.approx(math.sqrt(800.0))
+    assert s.infraction_penalty_std == pytest.approx(math.sqrt(0.125))
+    assert (s.n_success, s.success_rate) == (1, 50.0)
+    assert s.outside_route_km == pytest.approx(0.25)
+    assert s.km_driven == pytest.approx(0.16)  # 100 m x 100 % + 100 m x 60 %
+    assert (s.comfort_mode, s.comfort, s.n_comfort) == ("physical", 75.0, 2)
+    assert (s.latency_ms, s.latency_mode) == (30.0, "off")
+    assert (s.n_routes, s.n_evaluated, s.n_missing) == (2, 2, 0)
+
+
+def test_latency_mode_is_mixed_when_routes_disagree_and_none_when_unreported():
+    a, b = rec(1, "Accident", 100.0, latency=10.0), rec(2, "Accident", 100.0, latency=30.0)
+    b["eta_bench"]["latency"]["mode"] = "async"
+    assert suite_scores([a, b], n_routes=2).latency_mode == "mixed"
+    for r in (a, b):
+        del r["eta_bench"]["latency"]
+    s = suite_scores([a, b], n_routes=2)
+    assert (s.latency_ms, s.latency_mode) == (None, None)
