@@ -122,3 +122,21 @@ def test_carla_dict_style_vectors_are_accepted():
 def test_unknown_mode_is_an_error():
     with pytest.raises(ValueError):
         comfort(trace(30), mode="nuplan")
+
+
+def test_metric_info_tick_is_written_as_carlas_agents_write_it():
+    # yaw 30 deg, yaw rate 0.1 rad/s: forward (cos, sin), right (-sin, cos), degrees, z = 0.
+    tr = {"x": [1.5, 2.0], "y": [-3.0, -3.25], "ax": [0.5, 0.0], "ay": [-0.25, 0.0],
+          "yaw": [math.radians(30.0), 0.0], "yaw_rate": [0.1, 0.0]}
+    info = trace_to_metric_info(tr)
+    assert list(info) == ["0", "1"]
+    t0 = info["0"]
+    assert t0["acceleration"] == [0.5, -0.25, 0.0]
+    assert t0["angular_velocity"] == [0.0, 0.0, pytest.approx(math.degrees(0.1))]
+    assert t0["forward_vector"] == [pytest.approx(math.sqrt(3) / 2), pytest.approx(0.5), 0.0]
+    assert t0["right_vector"] == [pytest.approx(-0.5), pytest.approx(math.sqrt(3) / 2), 0.0]
+    assert t0["location"] == [1.5, -3.0, 0.0]
+    assert t0["rotation"] == [0.0, 0.0, pytest.approx(30.0)]
+    # Heading along x: the right vector's x is written 0.0, never -0.0.
+    assert info["1"]["right_vector"] == [0.0, 1.0, 0.0]
+    assert math.copysign(1.0, info["1"]["right_vector"][0]) == 1.0

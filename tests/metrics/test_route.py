@@ -129,6 +129,17 @@ def test_event_detail_or_leaderboard_message():
     assert set(infr) == set(T.INFRACTION_KEYS)
 
 
+def test_leaderboard_message_of_an_event_without_other_actor():
+    # No detail, no other actor: type "unknown", id 0; both coordinates rounded to 3 decimals.
+    log = make_log(np.arange(1.0, 101.0), events=[
+        ev(EventKind.COLLISION_LAYOUT, x=-3.21049, y=2.12345),
+        ev(EventKind.STOP_SIGN, x=4.0, y=5.55555)])
+    infr = route.infractions(log)
+    assert infr["collisions_layout"] == [
+        "Agent collided against object with type=unknown and id=0 at (x=-3.21, y=2.123, z=0.0)"]
+    assert infr["stop_infraction"] == ["Agent ran a stop with id=0 at (x=4.0, y=5.556, z=0.0)"]
+
+
 @pytest.mark.parametrize("term, expected", [
     (Termination.ROUTE_DEVIATION, "Failed - Agent deviated from the route"),
     (Termination.BLOCKED, "Failed - Agent got blocked"),
