@@ -682,3 +682,87 @@ def test_0_1_m_s_is_not_standing_still():
     p = Probe()
     for _ in range(1300):
         assert p.at(5.0, speed=0.1) is None
+
+
+# --- edges found by mutation testing ------------------------------------------------------------
+
+def test_exactly_10_m_from_the_end_is_not_reached():
+    # The last point passed, the ego 6 m on and 8 m to the side: exactly 10.0 m from the end
+    # point (100, 0) is not "within" 10 m; 9.988 m is.
+    for y, dist, reached in ((8.0, 10.0, False), (7.985, 9.988, True)):
+        p = Probe(roads.straight_road(400.0, 4), [Leg(LANE, 0.0, 100.0)])
+        assert p.walk(0.5, 99.5, step=0.5, y=y) is None
+        gap = float(np.linalg.norm(np.array([106.0, y]) - p.w.route.points[-1]))
+        assert gap == (dist if not reached else pytest.approx(dist, abs=1e-3))
+        assert (p.at(106.0, y=y) == Termination.REACHED) == reached, y
+
+
+def test_the_route_distance_looks_5_points_back_and_39_ahead():
+    # A 300 m route on a wide road (no soft deviation: that needs 90 m driven far away).
+    # Back: with point 50 passed, the ego jumps back beside point 44 (29.99 m away): the nearest
+    # point looked at is 45, 30.007 m away: a deviation.
+    p = Probe(roads.straight_road(400.0, 12), [Leg(LANE, 0.0, 300.0)])
+    assert p.walk(0.5, 50.5, step=0.5) is None and p.m.progress == 50.0
+    assert p.at(44.0, y=29.99) == Termination.ROUTE_DEVIATION
+    # Ahead: with point 10 passed, the ego jumps beside point 52 (29.99 m away); points 11 and
+    # 12 are passed on the way, so points 7 .. 51 are looked at: 51 is 30.007 m away.
+    q = Probe(roads.straight_road(400.0, 12), [Leg(LANE, 0.0, 300.0)])
+    assert q.walk(0.5, 10.5, step=0.5) is None and q.m.progress == 10.0
+    assert q.at(52.0, y=29.99) == Termination.ROUTE_DEVIATION and q.m.progress == 12.0
+    # One point nearer on either side is inside the window: no deviation.
+    r = Probe(roads.straight_road(400.0, 12), [Leg(LANE, 0.0, 300.0)])
+    r.walk(0.5, 50.5, step=0.5)
+    assert r.at(45.0, y=29.99) is None
+    s = Probe(roads.straight_road(400.0, 12), [Leg(LANE, 0.0, 300.0)])
+    s.walk(0.5, 10.5, step=0.5)
+    assert s.at(51.0, y=29.99) is None
+
+
+def test_a_light_line_crossed_beside_the_lane_is_not_run():
+    # The rear passes the line 8 m to the side of the light's lane (beyond its half width + 1 m),
+    # then comes onto the lane past the line: it never crossed the line on the lane.
+    p = Probe(roads.straight_road(400.0, 4), extra=_light("red"))
+    p.at(49.0 + p.half, y=8.0)  # rear 1 m before the line, off the lane
+    p.at(51.0 + p.half, y=0.0)  # rear 1 m past it, on the lane
+    p.walk(52.0 + p.half, 80.0)
+    assert p.kinds() == []
+
+
+def test_a_rear_first_seen_on_the_line_has_not_crossed_it():
+    # The light's line is crossed when the rear goes from before it to on or past it; a rear
+    # that is on the line at the first tick never was before it.
+    p = Probe(extra=_light("red"))
+    p.at(50.0 + p.half)
+    assert p.m._rear_s[(p.w.lights[0].light_id, 0)] == 50.0
+    p.walk(51.0 + p.half, 80.0)
+    assert p.kinds() == []
+    q = Probe(extra=_light("red"))
+    q.at(49.99 + q.half)
+    q.at(50.0 + q.half)  # from before to on the line: run
+    assert q.kinds() == [EventKind.RED_LIGHT]
+
+
+def _three_cars_ahead(w, x=30.0):
+    """Three narrow parked cars (0.6 m wide) side by side across the ego's 2 m, rears level."""
+    return [w.add_prop_on_lane("parked", LANE, x, lateral, width=0.6) for lateral in (-0.7, 0.0, 0.7)]
+
+
+@pytest.mark.parametrize("first_speed", [0.05, 10.0])
+def test_every_contact_restarts_its_actors_5_s_whether_it_counts_or_not(first_speed):
+    # The ego touches three cars in one tick: standing (0.05 m/s, none counted) or moving (the
+    # first counted, the others 0 m from it). Either way all three cars' 5 s windows start then,
+    # so driving into them again 2 s later (30 m from the first collision) counts nothing.
+    p = Probe()
+    cars = _three_cars_ahead(p.w)
+    p.at(25.0, speed=0.0)
+    first = p.drive(30.0, speed=first_speed, t=1.0)
+    assert {c.actor for c in first} == set(cars)
+    n = len(p.m.events)
+    assert n == (0 if first_speed < 0.1 else 1)
+    p.at(10.0, speed=0.0)  # backed away; the cars are moved 30 m on
+    for car in cars:
+        car.position = car.position + np.array([30.0, 0.0])
+    p.at(55.0, speed=0.0)
+    again = p.drive(60.0, t=3.0)
+    assert {c.actor for c in again} == set(cars)
+    assert len(p.m.events) == n
