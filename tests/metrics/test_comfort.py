@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from eta_bench.metrics.comfort import comfort, metric_info_arrays, trace_to_metric_info
+from eta_bench.metrics.comfort import _phase_unwrap, comfort, metric_info_arrays, trace_to_metric_info
 from eta_bench.record import DT
 
 BOTH = ("b2d", "physical")
@@ -140,3 +140,11 @@ def test_metric_info_tick_is_written_as_carlas_agents_write_it():
     # Heading along x: the right vector's x is written 0.0, never -0.0.
     assert info["1"]["right_vector"] == [0.0, 1.0, 0.0]
     assert math.copysign(1.0, info["1"]["right_vector"][0]) == 1.0
+
+
+def test_bench2drives_unwrap_removes_whole_turns_between_samples():
+    # A step of 4 is nearer one turn (2 pi = 6.283) than none: taken as a wrap and removed from
+    # there on; the step of -3.5 back is the opposite wrap, the step of 3 none.
+    got = _phase_unwrap(np.array([0.0, 4.0, 0.5, 3.5]))
+    assert got == pytest.approx([0.0, 4.0 - 2 * math.pi, 0.5, 3.5])
+    assert _phase_unwrap(np.array([1.0, 3.0, 0.2])) == pytest.approx([1.0, 3.0, 0.2])

@@ -253,3 +253,36 @@ def test_score_route_bundles_everything():
     with pytest.raises(ValueError):
         route.score_route(log, comfort_mode="nope")
     assert math.isclose(s.efficiency, 50.0)
+
+
+def test_efficiency_value_keeps_exactly_1000():
+    assert route.efficiency_value([1000.0, 500.0]) == 750.0
+    assert route.efficiency_value([1000.01, 500.0]) == 500.0
+
+
+def test_score_route_copies_the_log_and_reports_both_comforts():
+    # A 3 m route, 1 m of it driven, 0.5 m of that outside the lanes, a vehicle collision:
+    # RC 33.33, IP 0.6 x (1 - 0.5) = 0.3, DS 9.999 (rounded to 6 decimals, not to an integer).
+    # A steady 0.02 rad/s yaw rate: comfortable in physical units, not in Bench2Drive's deg/s.
+    log = make_log([0.5, 1.0], route_length=3.0, off=[0.0, 1.0], termination=Termination.BLOCKED,
+                   events=[ev(EventKind.COLLISION_VEHICLE)])
+    log.trace["yaw_rate"][:] = 0.02
+    assert math.isnan(route.comfort(log, mode="b2d"))  # 2 samples: too short to filter
+    s = route.score_route(log, comfort_mode="physical")
+    assert (s.route_id, s.scenario_type, s.seed, s.agent) == ("3", "Accident", 0, "test")
+    assert (s.route_completion, s.infraction_penalty, s.driving_score) == (33.33, 0.3, 9.999)
+    assert (s.outside_route_m, s.outside_route_pct) == (0.5, 50.0)
+    assert s.route_length == 3.0 and isinstance(s.route_length, float)
+    assert s.comfort_b2d is None and s.comfort_physical is None and s.comfort is None
+    long = make_log(np.arange(1.0, 41.0), route_length=100.0, termination=Termination.BLOCKED)
+    long.trace["yaw_rate"][:] = 0.02
+    t = route.score_route(long, comfort_mode="physical")
+    assert (t.comfort_b2d, t.comfort_physical, t.comfort) == (0.0, 1.0, 1.0)
+    assert route.score_route(long).comfort == 0.0
+    with pytest.raises(ValueError, match=r"comfort_mode must be one of \('b2d', 'physical'\), not 'nope'"):
+        route.score_route(long, comfort_mode="nope")
+
+
+def test_a_route_not_started_scores_0_not_1():
+    s = route.score_route(make_log([0.0, 0.0, 0.0], termination=Termination.BLOCKED))
+    assert (s.route_completion, s.driving_score) == (0.0, 0.0)
