@@ -148,3 +148,13 @@ def test_bench2drives_unwrap_removes_whole_turns_between_samples():
     got = _phase_unwrap(np.array([0.0, 4.0, 0.5, 3.5]))
     assert got == pytest.approx([0.0, 4.0 - 2 * math.pi, 0.5, 3.5])
     assert _phase_unwrap(np.array([1.0, 3.0, 0.2])) == pytest.approx([1.0, 3.0, 0.2])
+
+
+def test_jerk_of_the_acceleration_magnitude_catches_a_lateral_ramp():
+    # Heading along y, so x is lateral: |a| ramps 0.5 -> 4.5 m/s2 sideways in 10 samples
+    # (8.89 m/s3 > 8.37), while the longitudinal acceleration and jerk stay 0 and the lateral
+    # acceleration inside 4.89. Physical: uncomfortable by the magnitude's jerk alone; b2d's
+    # 0.1 s step halves it to 4.44: comfortable.
+    tr = trace(10, ax=np.linspace(0.5, 4.5, 10), yaw=math.pi / 2)
+    assert comfort(tr, mode="physical") == 0.0
+    assert comfort(tr, mode="b2d") == 1.0
