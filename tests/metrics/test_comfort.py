@@ -120,7 +120,7 @@ def test_carla_dict_style_vectors_are_accepted():
 
 
 def test_unknown_mode_is_an_error():
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"comfort mode must be one of \('b2d', 'physical'\), not 'nuplan'"):
         comfort(trace(30), mode="nuplan")
 
 
@@ -158,3 +158,28 @@ def test_jerk_of_the_acceleration_magnitude_catches_a_lateral_ramp():
     tr = trace(10, ax=np.linspace(0.5, 4.5, 10), yaw=math.pi / 2)
     assert comfort(tr, mode="physical") == 0.0
     assert comfort(tr, mode="b2d") == 1.0
+
+
+def test_lateral_acceleration_is_along_the_right_vector_at_any_heading():
+    # Heading 45 deg, a steady (-4, 4) m/s2: all of it sideways (5.66 > 4.89), none along the
+    # heading. Uncomfortable in both modes.
+    tr = trace(20, ax=-4.0, ay=4.0, yaw=math.pi / 4)
+    assert [comfort(tr, mode=m) for m in BOTH] == [0.0, 0.0]
+    # The same acceleration turned to 3.46 m/s2 sideways: comfortable.
+    tr = trace(20, ax=-2.45, ay=2.45, yaw=math.pi / 4)
+    assert [comfort(tr, mode=m) for m in BOTH] == [1.0, 1.0]
+
+
+def test_every_chunk_uses_the_modes_filter_chain():
+    # Two chunks, each the 5 m/s3 ramp of test_derivative_step_quirk_halves_jerk: b2d's 0.1 s
+    # step keeps both comfortable, the physical step neither.
+    ax = np.tile(-3.5 + 5.0 * np.arange(20) * DT, 2)
+    assert comfort(trace(40, ax=ax), mode="b2d") == 1.0
+    assert comfort(trace(40, ax=ax), mode="physical") == 0.0
+
+
+def test_a_tail_one_sample_short_of_a_chunk_is_dropped():
+    # 39 samples: one comfortable chunk and a 19-sample braking tail, dropped.
+    ax = np.r_[np.zeros(20), np.full(19, -6.0)]
+    assert comfort(trace(39, ax=ax)) == 1.0
+    assert comfort(trace(40, ax=np.r_[ax, -6.0])) == 0.5
