@@ -286,3 +286,18 @@ def test_score_route_copies_the_log_and_reports_both_comforts():
 def test_a_route_not_started_scores_0_not_1():
     s = route.score_route(make_log([0.0, 0.0, 0.0], termination=Termination.BLOCKED))
     assert (s.route_completion, s.driving_score) == (0.0, 0.0)
+
+
+def test_trace_derived_events_are_skipped_not_the_ones_after_them():
+    log = make_log(np.arange(1.0, 101.0), events=[
+        ev(EventKind.MIN_SPEED), ev(EventKind.OUTSIDE_ROUTE_LANES), ev(EventKind.COLLISION_VEHICLE),
+        ev(EventKind.ROUTE_TIMEOUT), ev(EventKind.RED_LIGHT, detail="ran light 1")])
+    infr = route.infractions(log)
+    assert len(infr["collisions_vehicle"]) == 1 and infr["red_light"] == ["ran light 1"]
+
+
+def test_outside_lanes_message_rounds_metres_to_3_and_the_share_to_2_decimals():
+    # 0.1237 m of a 3 m route passed outside the lanes: 0.124 m, 4.1233 % -> 4.12 %.
+    log = make_log([0.1237, 3.0], route_length=3.0, off=[1.0, 0.0])
+    assert route.infractions(log)["outside_route_lanes"] == [
+        "Agent went outside its route lanes for about 0.124 meters (4.12% of the completed route)"]
