@@ -301,3 +301,23 @@ def test_outside_lanes_message_rounds_metres_to_3_and_the_share_to_2_decimals():
     log = make_log([0.1237, 3.0], route_length=3.0, off=[1.0, 0.0])
     assert route.infractions(log)["outside_route_lanes"] == [
         "Agent went outside its route lanes for about 0.124 meters (4.12% of the completed route)"]
+
+
+def test_a_route_timeout_event_gives_the_string_whatever_the_termination():
+    log = make_log([1.0, 2.0], termination=Termination.TICK_RUNTIME,
+                   events=[ev(EventKind.ROUTE_TIMEOUT)])
+    assert route.infractions(log)["route_timeout"] == ["Route timeout."]
+    assert route.infractions(make_log([1.0, 2.0], termination=Termination.TICK_RUNTIME))[
+        "route_timeout"] == []
+
+
+def test_an_ending_string_is_at_the_last_position():
+    log = make_log([1.0, 2.0, 3.0], x=[1.0, 2.0, 3.5], termination=Termination.ROUTE_DEVIATION)
+    log.trace["y"][:] = [0.0, 1.0, -2.25]
+    assert route.infractions(log)["route_dev"] == [
+        "Agent deviated from the route at (x=3.5, y=-2.25, z=0.0)"]
+
+
+def test_one_infraction_string_makes_a_reached_route_completed():
+    assert route._status(Termination.REACHED, 1) == T.STATUS_COMPLETED
+    assert route._status(Termination.REACHED, 0) == T.STATUS_PERFECT
