@@ -321,3 +321,10 @@ def test_an_ending_string_is_at_the_last_position():
 def test_one_infraction_string_makes_a_reached_route_completed():
     assert route._status(Termination.REACHED, 1) == T.STATUS_COMPLETED
     assert route._status(Termination.REACHED, 0) == T.STATUS_PERFECT
+
+
+def test_without_a_trace_the_ending_string_is_at_the_origin():
+    log = EpisodeLog(route_id="3", scenario_type="Accident", scenario_index=1, town="Town01",
+                     weather=1, seed=0, agent="test", route_length=100.0,
+                     termination=Termination.BLOCKED, trace={}, events=())
+    assert route.infractions(log)["vehicle_blocked"] == ["Agent got blocked at (x=0.0, y=0.0, z=0.0)"]
