@@ -328,3 +328,32 @@ def test_without_a_trace_the_ending_string_is_at_the_origin():
                      weather=1, seed=0, agent="test", route_length=100.0,
                      termination=Termination.BLOCKED, trace={}, events=())
     assert route.infractions(log)["vehicle_blocked"] == ["Agent got blocked at (x=0.0, y=0.0, z=0.0)"]
+
+
+def test_checkpoint_values_round_to_2_decimals():
+    # The ego at a third of the traffic's speed: 33.33 %, not 33 or 33.333.
+    cps = route.efficiency_checkpoints(make_log(np.arange(1.0, 101.0), speed=5.0, traffic=15.0))
+    assert cps and all(v == 33.33 for v in cps)
+
+
+def test_standing_traffic_gives_the_integer_100_not_a_division_by_zero():
+    cps = route.efficiency_checkpoints(make_log(np.arange(1.0, 101.0), traffic=0.0))
+    assert cps and all(v == 100 for v in cps)
+
+
+def test_the_last_checkpoint_needs_the_final_progress_over_95_percent():
+    # Final progress 96 % after 95 %: a last checkpoint; ending at exactly 95 %: none.
+    def n_final(progress):
+        log = make_log(progress, termination=Termination.BLOCKED)
+        return len(route.efficiency_checkpoints(log))
+    assert n_final([50.0, 95.0, 96.0]) == n_final([50.0, 95.0]) + 1
+    assert n_final([50.0, 90.0, 95.0]) == n_final([50.0, 90.0])
+
+
+def test_short_and_empty_routes():
+    # A 1 m route is scored like any other; a 0 m one gives RC 0 and no checkpoints.
+    one = make_log([0.5, 0.97], route_length=1.0, termination=Termination.BLOCKED)
+    assert route.route_completion(one) == 97.0
+    assert route.efficiency_checkpoints(one) == [100, 50.0, 50.0]
+    empty = make_log([0.5, 0.97], route_length=0.0, termination=Termination.BLOCKED)
+    assert route.route_completion(empty) == 0.0 and route.efficiency_checkpoints(empty) == []
