@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from eta_bench.metrics.comfort import comfort, metric_info_arrays, trace_to_metric_info
+from eta_bench.metrics.comfort import _phase_unwrap, comfort, metric_info_arrays, trace_to_metric_info
 from eta_bench.record import DT
 
 BOTH = ("b2d", "physical")
@@ -120,5 +120,66 @@ def test_carla_dict_style_vectors_are_accepted():
 
 
 def test_unknown_mode_is_an_error():
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"comfort mode must be one of \('b2d', 'physical'\), not 'nuplan'"):
         comfort(trace(30), mode="nuplan")
+
+
+def test_metric_info_tick_is_written_as_carlas_agents_write_it():
+    # yaw 30 deg, yaw rate 0.1 rad/s: forward (cos, sin), right (-sin, cos), degrees, z = 0.
+    tr = {"x": [1.5, 2.0], "y": [-3.0, -3.25], "ax": [0.5, 0.0], "ay": [-0.25, 0.0],
+          "yaw": [math.radians(30.0), 0.0], "yaw_rate": [0.1, 0.0]}
+    info = trace_to_metric_info(tr)
+    assert list(info) == ["0", "1"]
+    t0 = info["0"]
+    assert t0["acceleration"] == [0.5, -0.25, 0.0]
+    assert t0["angular_velocity"] == [0.0, 0.0, pytest.approx(math.degrees(0.1))]
+    assert t0["forward_vector"] == [pytest.approx(math.sqrt(3) / 2), pytest.approx(0.5), 0.0]
+    assert t0["right_vector"] == [pytest.approx(-0.5), pytest.approx(math.sqrt(3) / 2), 0.0]
+    assert t0["location"] == [1.5, -3.0, 0.0]
+    assert t0["rotation"] == [0.0, 0.0, pytest.approx(30.0)]
+    # Heading along x: the right vector's x is written 0.0, never -0.0.
+    assert info["1"]["right_vector"] == [0.0, 1.0, 0.0]
+    assert math.copysign(1.0, info["1"]["right_vector"][0]) == 1.0
+
+
+def test_bench2drives_unwrap_removes_whole_turns_between_samples():
+    # A step of 4 is nearer one turn (2 pi = 6.283) than none: taken as a wrap and removed from
+    # there on; the step of -3.5 back is the opposite wrap, the step of 3 none.
+    got = _phase_unwrap(np.array([0.0, 4.0, 0.5, 3.5]))
+    assert got == pytest.approx([0.0, 4.0 - 2 * math.pi, 0.5, 3.5])
+    assert _phase_unwrap(np.array([1.0, 3.0, 0.2])) == pytest.approx([1.0, 3.0, 0.2])
+
+
+def test_jerk_of_the_acceleration_magnitude_catches_a_lateral_ramp():
+    # Heading along y, so x is lateral: |a| ramps 0.5 -> 4.5 m/s2 sideways in 10 samples
+    # (8.89 m/s3 > 8.37), while the longitudinal acceleration and jerk stay 0 and the lateral
+    # acceleration inside 4.89. Physical: uncomfortable by the magnitude's jerk alone; b2d's
+    # 0.1 s step halves it to 4.44: comfortable.
+    tr = trace(10, ax=np.linspace(0.5, 4.5, 10), yaw=math.pi / 2)
+    assert comfort(tr, mode="physical") == 0.0
+    assert comfort(tr, mode="b2d") == 1.0
+
+
+def test_lateral_acceleration_is_along_the_right_vector_at_any_heading():
+    # Heading 45 deg, a steady (-4, 4) m/s2: all of it sideways (5.66 > 4.89), none along the
+    # heading. Uncomfortable in both modes.
+    tr = trace(20, ax=-4.0, ay=4.0, yaw=math.pi / 4)
+    assert [comfort(tr, mode=m) for m in BOTH] == [0.0, 0.0]
+    # The same acceleration turned to 3.46 m/s2 sideways: comfortable.
+    tr = trace(20, ax=-2.45, ay=2.45, yaw=math.pi / 4)
+    assert [comfort(tr, mode=m) for m in BOTH] == [1.0, 1.0]
+
+
+def test_every_chunk_uses_the_modes_filter_chain():
+    # Two chunks, each the 5 m/s3 ramp of test_derivative_step_quirk_halves_jerk: b2d's 0.1 s
+    # step keeps both comfortable, the physical step neither.
+    ax = np.tile(-3.5 + 5.0 * np.arange(20) * DT, 2)
+    assert comfort(trace(40, ax=ax), mode="b2d") == 1.0
+    assert comfort(trace(40, ax=ax), mode="physical") == 0.0
+
+
+def test_a_tail_one_sample_short_of_a_chunk_is_dropped():
+    # 39 samples: one comfortable chunk and a 19-sample braking tail, dropped.
+    ax = np.r_[np.zeros(20), np.full(19, -6.0)]
+    assert comfort(trace(39, ax=ax)) == 1.0
+    assert comfort(trace(40, ax=np.r_[ax, -6.0])) == 0.5

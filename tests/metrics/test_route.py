@@ -129,6 +129,17 @@ def test_event_detail_or_leaderboard_message():
     assert set(infr) == set(T.INFRACTION_KEYS)
 
 
+def test_leaderboard_message_of_an_event_without_other_actor():
+    # No detail, no other actor: type "unknown", id 0; both coordinates rounded to 3 decimals.
+    log = make_log(np.arange(1.0, 101.0), events=[
+        ev(EventKind.COLLISION_LAYOUT, x=-3.21049, y=2.12345),
+        ev(EventKind.STOP_SIGN, x=4.0, y=5.55555)])
+    infr = route.infractions(log)
+    assert infr["collisions_layout"] == [
+        "Agent collided against object with type=unknown and id=0 at (x=-3.21, y=2.123, z=0.0)"]
+    assert infr["stop_infraction"] == ["Agent ran a stop with id=0 at (x=4.0, y=5.556, z=0.0)"]
+
+
 @pytest.mark.parametrize("term, expected", [
     (Termination.ROUTE_DEVIATION, "Failed - Agent deviated from the route"),
     (Termination.BLOCKED, "Failed - Agent got blocked"),
@@ -242,3 +253,107 @@ def test_score_route_bundles_everything():
     with pytest.raises(ValueError):
         route.score_route(log, comfort_mode="nope")
     assert math.isclose(s.efficiency, 50.0)
+
+
+def test_efficiency_value_keeps_exactly_1000():
+    assert route.efficiency_value([1000.0, 500.0]) == 750.0
+    assert route.efficiency_value([1000.01, 500.0]) == 500.0
+
+
+def test_score_route_copies_the_log_and_reports_both_comforts():
+    # A 3 m route, 1 m of it driven, 0.5 m of that outside the lanes, a vehicle collision:
+    # RC 33.33, IP 0.6 x (1 - 0.5) = 0.3, DS 9.999 (rounded to 6 decimals, not to an integer).
+    # A steady 0.02 rad/s yaw rate: comfortable in physical units, not in Bench2Drive's deg/s.
+    log = make_log([0.5, 1.0], route_length=3.0, off=[0.0, 1.0], termination=Termination.BLOCKED,
+                   events=[ev(EventKind.COLLISION_VEHICLE)])
+    log.trace["yaw_rate"][:] = 0.02
+    assert math.isnan(route.comfort(log, mode="b2d"))  # 2 samples: too short to filter
+    s = route.score_route(log, comfort_mode="physical")
+    assert (s.route_id, s.scenario_type, s.seed, s.agent) == ("3", "Accident", 0, "test")
+    assert (s.route_completion, s.infraction_penalty, s.driving_score) == (33.33, 0.3, 9.999)
+    assert (s.outside_route_m, s.outside_route_pct) == (0.5, 50.0)
+    assert s.route_length == 3.0 and isinstance(s.route_length, float)
+    assert s.comfort_b2d is None and s.comfort_physical is None and s.comfort is None
+    long = make_log(np.arange(1.0, 41.0), route_length=100.0, termination=Termination.BLOCKED)
+    long.trace["yaw_rate"][:] = 0.02
+    t = route.score_route(long, comfort_mode="physical")
+    assert (t.comfort_b2d, t.comfort_physical, t.comfort) == (0.0, 1.0, 1.0)
+    assert route.score_route(long).comfort == 0.0
+    with pytest.raises(ValueError, match=r"comfort_mode must be one of \('b2d', 'physical'\), not 'nope'"):
+        route.score_route(long, comfort_mode="nope")
+
+
+def test_a_route_not_started_scores_0_not_1():
+    s = route.score_route(make_log([0.0, 0.0, 0.0], termination=Termination.BLOCKED))
+    assert (s.route_completion, s.driving_score) == (0.0, 0.0)
+
+
+def test_trace_derived_events_are_skipped_not_the_ones_after_them():
+    log = make_log(np.arange(1.0, 101.0), events=[
+        ev(EventKind.MIN_SPEED), ev(EventKind.OUTSIDE_ROUTE_LANES), ev(EventKind.COLLISION_VEHICLE),
+        ev(EventKind.ROUTE_TIMEOUT), ev(EventKind.RED_LIGHT, detail="ran light 1")])
+    infr = route.infractions(log)
+    assert len(infr["collisions_vehicle"]) == 1 and infr["red_light"] == ["ran light 1"]
+
+
+def test_outside_lanes_message_rounds_metres_to_3_and_the_share_to_2_decimals():
+    # 0.1237 m of a 3 m route passed outside the lanes: 0.124 m, 4.1233 % -> 4.12 %.
+    log = make_log([0.1237, 3.0], route_length=3.0, off=[1.0, 0.0])
+    assert route.infractions(log)["outside_route_lanes"] == [
+        "Agent went outside its route lanes for about 0.124 meters (4.12% of the completed route)"]
+
+
+def test_a_route_timeout_event_gives_the_string_whatever_the_termination():
+    log = make_log([1.0, 2.0], termination=Termination.TICK_RUNTIME,
+                   events=[ev(EventKind.ROUTE_TIMEOUT)])
+    assert route.infractions(log)["route_timeout"] == ["Route timeout."]
+    assert route.infractions(make_log([1.0, 2.0], termination=Termination.TICK_RUNTIME))[
+        "route_timeout"] == []
+
+
+def test_an_ending_string_is_at_the_last_position():
+    log = make_log([1.0, 2.0, 3.0], x=[1.0, 2.0, 3.5], termination=Termination.ROUTE_DEVIATION)
+    log.trace["y"][:] = [0.0, 1.0, -2.25]
+    assert route.infractions(log)["route_dev"] == [
+        "Agent deviated from the route at (x=3.5, y=-2.25, z=0.0)"]
+
+
+def test_one_infraction_string_makes_a_reached_route_completed():
+    assert route._status(Termination.REACHED, 1) == T.STATUS_COMPLETED
+    assert route._status(Termination.REACHED, 0) == T.STATUS_PERFECT
+
+
+def test_without_a_trace_the_ending_string_is_at_the_origin():
+    log = EpisodeLog(route_id="3", scenario_type="Accident", scenario_index=1, town="Town01",
+                     weather=1, seed=0, agent="test", route_length=100.0,
+                     termination=Termination.BLOCKED, trace={}, events=())
+    assert route.infractions(log)["vehicle_blocked"] == ["Agent got blocked at (x=0.0, y=0.0, z=0.0)"]
+
+
+def test_checkpoint_values_round_to_2_decimals():
+    # The ego at a third of the traffic's speed: 33.33 %, not 33 or 33.333.
+    cps = route.efficiency_checkpoints(make_log(np.arange(1.0, 101.0), speed=5.0, traffic=15.0))
+    assert cps and all(v == 33.33 for v in cps)
+
+
+def test_standing_traffic_gives_the_integer_100_not_a_division_by_zero():
+    cps = route.efficiency_checkpoints(make_log(np.arange(1.0, 101.0), traffic=0.0))
+    assert cps and all(v == 100 for v in cps)
+
+
+def test_the_last_checkpoint_needs_the_final_progress_over_95_percent():
+    # Final progress 96 % after 95 %: a last checkpoint; ending at exactly 95 %: none.
+    def n_final(progress):
+        log = make_log(progress, termination=Termination.BLOCKED)
+        return len(route.efficiency_checkpoints(log))
+    assert n_final([50.0, 95.0, 96.0]) == n_final([50.0, 95.0]) + 1
+    assert n_final([50.0, 90.0, 95.0]) == n_final([50.0, 90.0])
+
+
+def test_short_and_empty_routes():
+    # A 1 m route is scored like any other; a 0 m one gives RC 0 and no checkpoints.
+    one = make_log([0.5, 0.97], route_length=1.0, termination=Termination.BLOCKED)
+    assert route.route_completion(one) == 97.0
+    assert route.efficiency_checkpoints(one) == [100, 50.0, 50.0]
+    empty = make_log([0.5, 0.97], route_length=0.0, termination=Termination.BLOCKED)
+    assert route.route_completion(empty) == 0.0 and route.efficiency_checkpoints(empty) == []
