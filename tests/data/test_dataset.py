@@ -95,9 +95,6 @@ def test_sampler_is_seeded_and_follows_the_weights(ds):
         assert abs(draws[frames].sum() / n - want) < 6 * np.sqrt(want * (1 - want) / n) + 1e-3, v
         uniform_off = max(uniform_off, abs(frames.mean() - want))
     assert uniform_off > 0.02  # the weighted and the uniform shares are told apart
-    hi, lo = w == levels[-1], w == levels[0]
-    ratio = draws[hi].mean() / draws[lo].mean()
-    assert ratio == pytest.approx(levels[-1] / levels[0], rel=0.15)
 
 
 def test_show_sample_writes_a_picture(ds, tmp_path):

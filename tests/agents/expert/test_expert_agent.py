@@ -103,9 +103,9 @@ def test_passes_an_obstacle(type_name):
     assert not _kinds(env), _kinds(env)
 
 
-@pytest.mark.xfail(reason="world 2: the flow's cars do not yield to an ego crossing their path "
-                          "in the box, and their 2.5-3 s headways are shorter than a left turn "
-                          "from standstill across them takes", strict=False)
+@pytest.mark.xfail(reason="world 2: the flow's cars give way to a car in their path only, the "
+                          "expert waits outside it, and their 2.5-3 s headways are shorter than "
+                          "a left turn from standstill across them takes", strict=False)
 def test_left_turn_waits_short_of_the_oncoming_lanes():
     """Waiting to turn left, the ego stands where highway-env's oncoming traffic does not take it
     for a leader (beyond lane width / 2 + 1 m of their lanes), so the flow it waits for goes on."""
@@ -126,8 +126,6 @@ def test_left_turn_waits_short_of_the_oncoming_lanes():
     assert worst and min(worst) > LANE_WIDTH / 2 + 1.0
 
 
-@pytest.mark.xfail(reason="world 2: the expert waits at the lane change's end for a gap in "
-                          "the 15 m/s flow that it does not find from standstill", strict=False)
 def test_lane_changes_through_dense_traffic():
     env, _ = _drive("HighwayExit", {})
     assert env.monitor.termination.value == "reached"
