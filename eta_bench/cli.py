@@ -328,8 +328,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--backend", choices=("local", "ray"), default="local")
     r.add_argument("--latency", default="off", help="off | measured | MS: controls take effect after it")
     r.add_argument("--route-timeout", type=float, default=600.0, help="wall-clock limit per route [s]")
-    r.add_argument("--batch", type=int, default=1,
-                   help="routes each worker drives in lockstep, one agent call per tick [default 1]")
+    r.add_argument("--batch", type=int, default=None,
+                   help="routes each worker drives in lockstep, one agent call per tick "
+                        "[default: the agent's own, 1 with --latency measured]")
     r.add_argument("--comfort", choices=("b2d", "physical"), default="b2d")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(fn=cmd_run)

@@ -43,7 +43,9 @@ class RunConfig:
     latency: str = "off"  # off | measured | <milliseconds>
     comfort_mode: str = "b2d"  # b2d | physical, for the results' own comfort numbers
     progress: bool = True
-    batch: int = 1  # routes each worker drives in lockstep, one agent call per tick for all
+    # Routes each worker drives in lockstep, one agent call per tick for all; None: the agent's
+    # default (agents.base.default_batch), 1 with --latency measured.
+    batch: int | None = None
 
     def __post_init__(self):
         if self.seeds < 1:
@@ -55,6 +57,10 @@ class RunConfig:
         if self.comfort_mode not in ("b2d", "physical"):
             raise RunError(f"comfort mode must be b2d or physical, got {self.comfort_mode!r}")
         parse_latency(self.latency)
+        if self.batch is None:
+            from eta_bench.agents.base import default_batch
+            object.__setattr__(self, "batch",  # a frozen dataclass: set once, here
+                               1 if self.latency == "measured" else default_batch(self.agent))
         if self.batch < 1:
             raise RunError(f"--batch must be >= 1, got {self.batch}")
         if self.batch > 1 and self.latency == "measured":

@@ -13,7 +13,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_async_runs_with_the_committed_checkpoint(tmp_path):
     res = subprocess.run([sys.executable, "-m", "eta_bench.cli", "run", "--agent", "async", "--suite",
-                          "smoke", "--routes", "0046", "--out", str(tmp_path / "a"), "--quiet"],
+                          "smoke", "--routes", "0046", "--batch", "1", "--out", str(tmp_path / "a"),
+                          "--quiet"],  # unbatched: its records carry the agent's latency
                          cwd=ROOT, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     rec = json.loads((tmp_path / "a" / "seed_0" / "results.json").read_text())["_checkpoint"]["records"][0]

@@ -308,6 +308,25 @@ def test_latency_measured_with_a_batch_is_refused_in_one_line(tmp_path):
         RunConfig(agent="cruise", suite="smoke", out="x", batch=0)
 
 
+def test_without_batch_a_run_takes_the_agents_default_and_measured_latency_takes_one(tmp_path):
+    from eta_bench.agents.eta import DEFAULT_BATCH
+
+    def batch(agent, **kw):
+        return RunConfig(agent=agent, suite="smoke", out="x", **kw).batch
+
+    assert batch("async") == DEFAULT_BATCH["async"] and batch("base") == DEFAULT_BATCH["sync"]
+    assert batch("async-no-small") == DEFAULT_BATCH["async"] and batch("mlp") == DEFAULT_BATCH["mlp"]
+    assert batch("gt-forecast") == DEFAULT_BATCH["sync"]  # f_large on the critical path
+    assert batch("async", latency="measured") == 1 and batch("async", batch=3) == 3
+    assert batch("expert") == 1 and batch("cruise") == 1
+    plain, own = tmp_path / "plain.py", tmp_path / "own.py"
+    plain.write_text(ONE_ROUTE_FAILS)
+    own.write_text(ONE_ROUTE_FAILS.replace('name = "fails-on-0086"', 'name = "x"\n    default_batch = 6'))
+    assert batch(str(plain)) == 1 and batch(str(own)) == 6
+    with pytest.raises(ValueError, match="unknown agent 'nope'"):
+        RunConfig(agent="nope", suite="smoke", out="x")
+
+
 class _BatchAgent:
     """act_batch with per-slot state; slot results may be exceptions: raises for route 0086."""
 

@@ -46,14 +46,30 @@ class Agent:
 
 
 _REGISTRY: dict[str, Callable[[], Agent]] = {}
+_DEFAULT_BATCH: dict[str, int | Callable[[], int]] = {}
 
 
-def register_agent(name: str):
+def register_agent(name: str, default_batch: int | Callable[[], int] = 1):
+    """Register a built-in agent's factory; default_batch: the `--batch` a run of it takes when
+    none is given (an int, or a callable giving it without building the agent)."""
     def deco(factory):
         _REGISTRY[name] = factory
+        _DEFAULT_BATCH[name] = default_batch
         return factory
 
     return deco
+
+
+def default_batch(spec: str) -> int:
+    """The routes per worker a run of this agent drives in lockstep when `--batch` is not given:
+    a built-in agent's registered default, a user class's `default_batch` attribute, else 1."""
+    _load_builtins()
+    if spec in _DEFAULT_BATCH:
+        v = _DEFAULT_BATCH[spec]
+        return int(v() if callable(v) else v)
+    if spec.endswith(".py") or os.path.sep in spec:
+        return int(getattr(_agent_class(spec), "default_batch", 1))
+    raise _unknown(spec)
 
 
 def builtin_agents() -> list[str]:
@@ -72,11 +88,16 @@ def load_agent(spec: str) -> Agent:
         return _REGISTRY[spec]()
     if spec.endswith(".py") or os.path.sep in spec:
         return _from_file(spec)
-    raise AgentError(f"unknown agent '{spec}' (built-in: {', '.join(builtin_agents())}; "
-                     f"or give the path of a .py file defining an Agent class)")
+    raise _unknown(spec)
 
 
-def _from_file(path: str) -> Agent:
+def _unknown(spec: str) -> AgentError:
+    return AgentError(f"unknown agent '{spec}' (built-in: {', '.join(builtin_agents())}; "
+                      f"or give the path of a .py file defining an Agent class)")
+
+
+def _agent_class(path: str) -> type:
+    """The agent class a user's file defines (imported, not instantiated)."""
     if not os.path.isfile(path):
         raise AgentError(f"agent file not found: {path}")
     mod_name = "eta_bench_user_agent_" + os.path.splitext(os.path.basename(path))[0]
@@ -97,10 +118,15 @@ def _from_file(path: str) -> Agent:
             raise AgentError(f"agent file {path} defines several agent classes "
                              f"({', '.join(c.__name__ for c in classes)}); mark one with entry_point = True")
         classes = named
+    return classes[0]
+
+
+def _from_file(path: str) -> Agent:
+    cls = _agent_class(path)
     try:
-        agent = classes[0]()
+        agent = cls()
     except Exception as exc:
-        raise AgentError(f"agent {classes[0].__name__} in {path} couldn't be set up: {exc}") from exc
+        raise AgentError(f"agent {cls.__name__} in {path} couldn't be set up: {exc}") from exc
     if not getattr(agent, "name", None) or agent.name == "agent":
         agent.name = os.path.splitext(os.path.basename(path))[0]
     for attr, default in (("sensors", ("camera",)), ("privileged", False)):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -1094,12 +1095,22 @@ def make_agent(name: str, config: AgentConfig | None = None, checkpoint: str | P
     return (MlpAgent if cfg.kind == "mlp" else EtaAgent)(cfg, checkpoint)
 
 
+# `--batch` of a run when none is given, by kind of variant: chosen from `eta-bench bench runs`
+# and the CPU time of batched runs on this 2-core machine (README, "Batched runs").
+DEFAULT_BATCH = {"async": 4, "sync": 4, "mlp": 1}
+
+
+def default_batch(name: str) -> int:
+    cfg = load_config(name)
+    return DEFAULT_BATCH["mlp" if cfg.kind == "mlp" else "async" if cfg.is_async else "sync"]
+
+
 def _factory(name: str):
     return lambda: make_agent(name)
 
 
 for _name in VARIANTS:
-    register_agent(_name)(_factory(_name))
+    register_agent(_name, default_batch=functools.partial(default_batch, _name))(_factory(_name))
 
 
 # --- latency side by side ----------------------------------------------------------------------------

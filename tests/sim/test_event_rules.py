@@ -507,6 +507,9 @@ def test_more_than_30_percent_of_the_route_driven_over_15_m_away_is_a_deviation(
 def test_driving_15_m_away_or_less_never_deviates():
     p = Probe(roads.straight_road(400.0, 12))
     assert p.walk(0.0, 99.0, y=14.9) is None
+    # Exactly 15 m: abreast of a route point (1 m apart) at every tick, 15 m is not "over 15 m".
+    q = Probe(roads.straight_road(400.0, 12))
+    assert q.walk(0.0, 99.0, y=15.0, step=1.0) is None and q.m.far_dist == 0.0
 
 
 # --- scenario timeout: more than the scenario's time inside its zone ---------------------------
@@ -552,6 +555,16 @@ def test_route_timeout_at_the_time_limit_itself():
     assert p.at(1.5, t=2.0) == Termination.ROUTE_TIMEOUT
     (e,) = p.m.events
     assert e.kind == EventKind.ROUTE_TIMEOUT and e.detail == "Route timeout."
+
+
+def test_the_route_timeout_grows_by_the_ego_lanes_own_speed_limit():
+    # 300 s, plus 1 / (0.1 x the lane's limit) s per metre advanced; 13.9 m/s on a lane without.
+    for limit, per_m in ((8.0, 1.25), (20.0, 0.5), (None, 1.0 / 1.39)):
+        p = Probe(roads.straight_road(400.0, 1, speed_limit=limit))
+        assert p.m.time_limit == 300.0
+        p.at(4.5)  # beyond points 1 and 2 of the route
+        assert p.m.progress == 2.0
+        assert p.m.time_limit == pytest.approx(300.0 + 2.0 * per_m), limit
 
 
 def test_a_route_point_is_passed_once_the_ego_is_beyond_it_two_points_a_tick_at_most():
