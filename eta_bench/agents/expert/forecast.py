@@ -14,6 +14,7 @@ from eta_bench.sim.snapshot import ActorState, RoadMap, Snapshot
 MAX_YAW_RATE = 1.0  # [rad/s] yaw rates are clipped to this in rollouts
 STOP_DECEL = 3.5  # [m/s2] a car that needs more than this to stop at a red line is taken to run it
 STOP_DECEL_EASY = 1.5  # [m/s2] below this a car is taken to stop even before it brakes
+WALKER_STANDING = 0.1  # [m/s] a pedestrian slower than this stands: its box is forecast in place
 
 
 @dataclass
@@ -198,8 +199,9 @@ def ego_boxes(cfg: ExpertConfig, plan: RoutePlan, path, s_e, v, horizon, go=None
 def first_overlap(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, ego, path, s_e, v,
                   horizon, go=None) -> tuple[float | None, str | None]:
     """First time [s] an ego box along the path overlaps an actor's box forecast at constant
-    speed and yaw rate (pedestrians at least ped_min_size square and ped_min_speed; a vehicle
-    braking harder than brake_min brakes on at that rate). go: see ego_boxes."""
+    speed and yaw rate (pedestrians at least ped_min_size square, walking ones at least at
+    ped_min_speed; a vehicle braking harder than brake_min brakes on at that rate). go: see
+    ego_boxes."""
     if acts.n == 0:
         return None, None
     t, eb = ego_boxes(cfg, plan, path, s_e, v, horizon, go)
@@ -216,7 +218,11 @@ def first_overlap(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, ego, path, s
     ped = np.array([acts.kind[i] == "pedestrian" for i in idx])
     L = np.where(ped, np.maximum(L, cfg.forecast_ped_min_size), L)
     Wd = np.where(ped, np.maximum(Wd, cfg.forecast_ped_min_size), Wd)
-    V = np.where(ped, np.maximum(V, cfg.forecast_ped_min_speed), V)
+    # A walking pedestrian at least at ped_min_speed; one that stands stays where it is (where
+    # it stands and how it faces are the kerb cap's business, kerb_hazards): walked forward at
+    # the floor speed, a pedestrian waiting at the kerb held the ego short of it for good, out
+    # of reach of the trigger that starts its walk (ParkingCrossingPedestrian: 6 m).
+    V = np.where(ped & (V >= WALKER_STANDING), np.maximum(V, cfg.forecast_ped_min_speed), V)
     # Vehicles braking now brake on (to a stop): an oncoming car braking for the ego in its lane
     # is not forecast to run into it.
     brake = np.array([acts.kind[i] in VEHICLE_KINDS and acts.states[i].accel_along <
