@@ -528,12 +528,27 @@ def _opposite_vehicle(name: str, p: dict, rng, signalised: bool) -> World:
         ev = world.add_car(j.approaches[arm], app.length - 30.0, 0.0, route=ev_route,
                            target_speed=0.0, cls=ac.EmergencyVehicle)
         ev.ignore_signals = True
+        ev.hand_brake = True  # held still until it goes (IDM towards 0 m/s creeps)
         world.emergency.remove(ev)  # not the YieldToEmergencyVehicle check
+        route_roads = {tuple(li)[:2] for li in ev_route}
 
         def go(_: World) -> None:
+            ev.hand_brake = False
             ev.speed = ev.target_speed = EV_SPEED
 
+        def left_route(w2: World) -> bool:
+            return ev in w2.road.vehicles and (ev.lane_index is None
+                                               or tuple(ev.lane_index)[:2] not in route_roads)
+
+        def remove(w2: World) -> None:
+            if ev in w2.road.vehicles:
+                w2.road.vehicles.remove(ev)
+
         world.when_arrival(conflict, 2.2, 12.0, go)
+        # Removed 10 m past its exit, where its route ends (highway-env drops a route's last
+        # lane from the car's plan before the car reaches its end, so the world's end-of-route
+        # test does not catch it, and it drove on into the ego's route).
+        world.add_trigger(left_route, remove)
 
     _on_trigger(w, plan, start, clock)
     _zone(w, plan)
