@@ -239,18 +239,22 @@ class LateralPlanner:
             return
 
     def _emergency(self, snap, acts, s_e, v, v_nom) -> None:
+        """An emergency vehicle behind in the own lane: move to a side lane (right first) when
+        the gap test passes; until then lean towards that lane, which its traffic understands
+        (a car within lane width / 2 + 1 m of its lane is a leader: the follower there drops
+        back and opens the gap), and match the nearest gap's speed."""
         cfg = self.cfg
         if self.ev_yield:
             return
         ego = snap.ego
         f = np.array([np.cos(ego.heading), np.sin(ego.heading)])
+        lean = next((sh for sh in self.shifts if sh.kind == "emergency_lean"), None)
         for ev in snap.actors:
             if ev.kind != "emergency":
                 continue
             d = ev.position - ego.position
             if not (-cfg.emergency_detect_range < np.dot(d, f) < 0 and abs(np.cross(f, d)) < 2.5):
                 continue
-            # Move to a side lane (right first) when it is safe.
             li = ego.lane
             if li is None:
                 return
@@ -260,16 +264,27 @@ class LateralPlanner:
                 j = li[2] + side
                 if not 0 <= j < n:
                     continue
+                if lean is not None and np.sign(lean.offset) != side:
+                    continue  # leaning towards the other side already
                 lanes = self._target_lanes_at(snap, snap.road.lane((li[0], li[1], j)).position(here, 0.0))
                 rp = self._ramp(v)
                 p_m = ego.position + f * (rp + 2) + side * LANE_SHIFT * np.array([-f[1], f[0]])
                 if lane_safe(cfg, snap, acts, lanes, p_m, (rp + 2) / max(v, 3.0), v):
-                    self.shifts.append(Shift(s_e + 1.0, rp, np.inf, 0.0, side * LANE_SHIFT,
-                                             "emergency"))
+                    # The rest of the way from the lean, if any.
+                    done = lean.offset if lean is not None else 0.0
+                    self.shifts.append(Shift(s_e + 1.0, rp, np.inf, 0.0,
+                                             side * LANE_SHIFT - done, "emergency"))
                     self.ev_yield = True
                     return
                 self.v_align = gap_speed(snap, acts, lanes, v_nom)
+                if lean is None:
+                    nudge = side * cfg.lane_change_nudge
+                    self.shifts.append(Shift(s_e + 1.0, cfg.lane_change_ramp_min, np.inf, 0.0,
+                                             nudge, "emergency_lean"))
+                return
             return
+        if lean is not None and not np.isfinite(lean.s1):
+            lean.s1, lean.r_out = s_e + 1.0, cfg.lane_change_ramp_min  # gone: back to the centre
 
     def _overtake(self, snap, acts, s_e, v, v_nom) -> None:
         """Obstacles in the own lane: plan and commit a pass (side lane or oncoming lane)."""
