@@ -253,7 +253,8 @@ class LateralPlanner:
             if ev.kind != "emergency":
                 continue
             d = ev.position - ego.position
-            if not (-cfg.emergency_detect_range < np.dot(d, f) < 0 and abs(np.cross(f, d)) < 2.5):
+            if not (-cfg.emergency_detect_range < np.dot(d, f) < 0
+                    and abs(f[0] * d[1] - f[1] * d[0]) < 2.5):
                 continue
             li = ego.lane
             if li is None:

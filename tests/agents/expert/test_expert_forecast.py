@@ -121,6 +121,32 @@ def test_first_overlap_with_a_standing_car_ahead(cfg):
     assert fc.first_overlap(cfg, plan, acts, snap2.ego, plan.base, s_e, 10.0, 2.5) == (None, None)
 
 
+def test_a_standing_pedestrian_is_forecast_where_it_stands(cfg):
+    # A pedestrian at the kerb 8 m ahead, 3.5 m right of the path, facing it. Walking (even
+    # slower than the floor speed) it is forecast into the path at ped_min_speed; standing it
+    # stays put, and the kerb cap (kerb_hazards) is what slows the ego for it. Forecast walking
+    # at the floor speed, a waiting pedestrian stopped the ego short of the 6 m that trigger
+    # its walk (ParkingCrossingPedestrian).
+    snap = snapshot_of("ParkingCutIn")
+    plan = RoutePlan(cfg, snap)
+    s_e = plan.locate(snap.ego.position, 0.0)
+    k = plan.index(s_e + 8.0)
+    h = float(np.arctan2(plan.fwd[k, 1], plan.fwd[k, 0])) - np.pi / 2  # facing the path
+    kerb = plan.base[k] + 3.5 * plan.right[k]
+    for speed, hit in ((0.0, False), (0.2, True), (1.0, True)):
+        ped = actor(*kerb, heading=h, speed=speed, kind="pedestrian", aid=3, length=0.6,
+                    width=0.6)
+        s2 = dataclasses.replace(snap, actors=(ped,))
+        acts = fc.actors_near(s2, s2.ego.position, 60.0)
+        t_hit, who = fc.first_overlap(cfg, plan, acts, s2.ego, plan.base, s_e, 2.0, 2.5)
+        assert (t_hit is not None) == hit, speed
+        if hit:
+            assert who == "pedestrian:3"
+    ped = actor(*kerb, heading=h, kind="pedestrian", aid=3, length=0.6, width=0.6)
+    s2 = dataclasses.replace(snap, actors=(ped,))
+    assert fc.kerb_hazards(cfg, plan, fc.actors_near(s2, s2.ego.position, 60.0), plan.base, s_e)
+
+
 def test_kerb_hazards_by_where_a_walker_stands_and_how_it_faces(cfg):
     snap = snapshot_of("ParkingCutIn")
     plan = RoutePlan(cfg, snap)
