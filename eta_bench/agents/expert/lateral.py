@@ -248,7 +248,8 @@ class LateralPlanner:
             return
         ego = snap.ego
         f = np.array([np.cos(ego.heading), np.sin(ego.heading)])
-        lean = next((sh for sh in self.shifts if sh.kind == "emergency_lean"), None)
+        lean = next((sh for sh in self.shifts if sh.kind == "emergency_lean"
+                     and not np.isfinite(sh.s1)), None)  # one ramping out is no lean
         for ev in snap.actors:
             if ev.kind != "emergency":
                 continue
@@ -261,6 +262,7 @@ class LateralPlanner:
                 return
             n = len(snap.road.road_lanes(li[0], li[1]))
             here = snap.road.lane(li).local_coordinates(ego.position)[0]
+            wait = None  # (side, its lanes) of the first side lane without a gap yet
             for side in (1, -1):
                 j = li[2] + side
                 if not 0 <= j < n:
@@ -277,14 +279,16 @@ class LateralPlanner:
                                              side * LANE_SHIFT - done, "emergency"))
                     self.ev_yield = True
                     return
-                self.v_align = gap_speed(snap, acts, lanes, v_nom)
+                if wait is None:
+                    wait = (side, lanes)
+            if wait is not None:
+                # No gap on either side yet: lean towards the first (right first).
+                self.v_align = gap_speed(snap, acts, wait[1], v_nom)
                 if lean is None:
-                    nudge = side * cfg.lane_change_nudge
                     self.shifts.append(Shift(s_e + 1.0, cfg.lane_change_ramp_min, np.inf, 0.0,
-                                             nudge, "emergency_lean"))
-                return
+                                             wait[0] * cfg.lane_change_nudge, "emergency_lean"))
             return
-        if lean is not None and not np.isfinite(lean.s1):
+        if lean is not None:
             lean.s1, lean.r_out = s_e + 1.0, cfg.lane_change_ramp_min  # gone: back to the centre
 
     def _overtake(self, snap, acts, s_e, v, v_nom) -> None:
