@@ -363,6 +363,7 @@ def _stop_at(p, front_s, speed):
     (60.0 + 0.9, 0.0, False),  # stopped a little past the line, still inside
     (60.0 - 2.0, 0.09, False),  # below 0.1 m/s counts as stopped
     (60.0 - 2.0, 0.11, True),  # crawling is not stopping
+    (60.0 - 2.0, 0.1, True),  # 0.1 m/s itself is not below 0.1 m/s
 ])
 def test_stop_sign_zone_limits(front_s, speed, ran):
     p = Probe(extra=lambda w: w.add_stop_sign(LANE, 60.0))
@@ -374,6 +375,26 @@ def test_stopping_past_the_zone_is_running_the_stop():
     p = Probe(extra=lambda w: w.add_stop_sign(LANE, 60.0))
     _stop_at(p, 60.0 + 1.1, 0.0)
     assert p.kinds() == [EventKind.STOP_SIGN]
+
+
+def test_a_stop_sign_is_judged_once_and_its_event_names_it():
+    p = Probe(extra=lambda w: w.add_stop_sign(LANE, 60.0))
+    p.walk(40.0, 70.0, speed=5.0)  # through without stopping
+    (e,) = p.m.events
+    assert e.kind == EventKind.STOP_SIGN and e.detail.startswith("Agent ran a stop sign 0 at (x=")
+    # Back into the zone and out past the line again, still without stopping: judged already.
+    p.walk(56.0 - p.half, 70.0, speed=5.0)
+    assert p.kinds() == [EventKind.STOP_SIGN]
+
+
+def test_leaving_the_zone_sideways_with_the_front_on_the_line_is_no_infraction():
+    # The front leaves the zone (into the next lane) exactly at the line: not past it.
+    p = Probe(roads.straight_road(400.0, 2), extra=lambda w: w.add_stop_sign(LANE, 60.0))
+    for s in np.arange(40.0, 60.0 + 1e-9, 0.5):
+        p.at(s - p.half, speed=5.0)
+    p.at(60.0 - p.half, y=roads.LANE_WIDTH + 2.0, speed=5.0)
+    p.walk(60.0 - p.half, 90.0, y=roads.LANE_WIDTH + 2.0, speed=5.0)
+    assert p.kinds() == []
 
 
 def test_the_stop_sign_of_another_lane_is_not_the_egos():
@@ -423,6 +444,16 @@ def test_off_route_is_not_checked_inside_a_junction_and_is_outside_it():
     # On the route's own approach lane outside the box: not off.
     a = q.w.layout.lane(jn.approaches[0])
     assert _off(q, *a.position(a.length - 5.0, 0.0), heading=np.pi) is False
+
+
+def test_a_junction_box_away_from_the_origin_is_not_checked_for_lanes():
+    # A box declared at (50, 20), 5 m half size, beside a straight road: inside it nothing is
+    # off route, just outside it (5.1 m from its centre in y) the ego is off the route's lanes.
+    def box(w):
+        w.layout.junctions.append(roads.Junction(np.array([50.0, 20.0]), 5.0, {}, {}, {}))
+    assert _off(Probe(extra=box), 50.0, 20.0) is False
+    assert _off(Probe(extra=box), 55.0, 25.0) is False  # its corner belongs to it
+    assert _off(Probe(extra=box), 50.0, 25.1) is True
 
 
 def test_the_oncoming_lane_is_off_route_except_in_two_ways_scenarios():
