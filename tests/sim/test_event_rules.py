@@ -191,6 +191,16 @@ def test_a_red_light_of_the_crossing_road_is_not_the_egos():
     assert q.kinds() == [EventKind.RED_LIGHT]
 
 
+def test_an_emergency_vehicle_gone_from_the_road_does_not_hide_the_next_one():
+    p = Probe()
+    gone = p.w.add_car(LANE, 5.0, 0.0, cls=ac.EmergencyVehicle)
+    second = p.w.add_car(LANE, 10.0, 0.0, cls=ac.EmergencyVehicle)
+    p.w.road.vehicles.remove(gone)
+    for _ in range(85):  # 4.25 s standing 10 m ahead of the second, in its lane
+        p.at(20.0, speed=0.0)
+    assert p.kinds() == [EventKind.YIELD_EMERGENCY] and p.m.events[0].other_id == second.actor_id
+
+
 # --- collisions: de-duplication ---------------------------------------------------------------
 
 def _parked(w, x=30.0):
@@ -454,6 +464,37 @@ def test_a_junction_box_away_from_the_origin_is_not_checked_for_lanes():
     assert _off(Probe(extra=box), 50.0, 20.0) is False
     assert _off(Probe(extra=box), 55.0, 25.0) is False  # its corner belongs to it
     assert _off(Probe(extra=box), 50.0, 25.1) is True
+
+
+@pytest.mark.parametrize("x, off", [
+    (-0.5, False), (-1.0, False), (-1.5, True),  # before the lane's start: 1 m of slack
+    (400.5, False), (401.0, False), (401.5, True),  # past its end: the same
+])
+def test_a_route_lane_reaches_a_metre_past_its_ends(x, off):
+    # The route's one lane runs from x = 0 to 400; no other lane is near its ends.
+    assert _off(Probe(legs=[Leg(LANE, 0.0, 400.0)]), x, 0.0) is off
+
+
+def test_the_lane_margins_own_edge_is_inside():
+    edge = roads.LANE_WIDTH / 2 + E.OFF_LANE_MARGIN  # 2.25 m: exact in binary
+    assert _off(Probe(), 20.0, edge) is False and _off(Probe(), 20.0, -edge) is False
+
+
+def test_in_two_ways_scenarios_the_own_lane_stays_on_route():
+    road = roads.straight_road(400.0, 1, n_back=1)
+    assert _off(Probe(road, two_ways=True), 20.0, 0.0) is False
+
+
+def test_the_heading_test_is_against_the_lanes_own_heading_and_wraps():
+    # Along the exit lane of a left turn (heading other than 0): on route; and a heading one
+    # full turn on from the lane's is the lane's.
+    p = JunctionProbe(to_arm=1)
+    lane = p.w.layout.lane(_junction_route(p.w, 0, 1)[2].lane)
+    pos = lane.position(10.0, 0.0)
+    assert _off(p, *pos, heading=float(lane.heading_at(10.0))) is False
+    q = Probe()
+    assert _off(q, 20.0, 0.0, heading=2 * np.pi) is False
+    assert _off(Probe(), 20.0, 0.0, heading=np.pi) is True
 
 
 def test_the_oncoming_lane_is_off_route_except_in_two_ways_scenarios():
