@@ -201,6 +201,20 @@ def test_an_emergency_vehicle_gone_from_the_road_does_not_hide_the_next_one():
     assert p.kinds() == [EventKind.YIELD_EMERGENCY] and p.m.events[0].other_id == second.actor_id
 
 
+@pytest.mark.parametrize("aside, blocks", [(0.0, True), (1.9, True), (2.2, False)])
+def test_blocking_an_emergency_vehicle_is_judged_along_its_own_heading(aside, blocks):
+    # A vehicle heading 0.6 rad off the x axis; the ego 10 m ahead of it along that heading and
+    # `aside` metres to its left, heading the same way, standing 4.25 s.
+    p = Probe(roads.straight_road(400.0, 12))
+    ev = p.w.add_car(LANE, 10.0, 0.0, cls=ac.EmergencyVehicle)
+    ev.heading = 0.6
+    fe, n = np.array([np.cos(0.6), np.sin(0.6)]), np.array([-np.sin(0.6), np.cos(0.6)])
+    pos = ev.position + 10.0 * fe + aside * n
+    for _ in range(85):
+        p.at(*pos, speed=0.0, heading=0.6)
+    assert p.kinds() == ([EventKind.YIELD_EMERGENCY] if blocks else []), aside
+
+
 # --- collisions: de-duplication ---------------------------------------------------------------
 
 def _parked(w, x=30.0):
