@@ -74,6 +74,7 @@ class ExpertConfig:
     lane_change_ramp_time: float = 1.2
     lane_change_check_dist: float = 40.0
     lane_change_nudge: float = 1.0
+    lane_change_lean: float = 1.3
     overtake_detect_range: float = 45.0
     overtake_slow_share: float = 0.5
     overtake_margin_before: float = 3.0

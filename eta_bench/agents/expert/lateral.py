@@ -6,13 +6,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eta_bench.agents.expert.config import EGO_L, EGO_W, HW, VEHICLE_KINDS, ExpertConfig
+from eta_bench.agents.expert.config import EGO_L, EGO_W, VEHICLE_KINDS, ExpertConfig
 from eta_bench.agents.expert.forecast import Actors, corners
 from eta_bench.agents.expert.route import RoutePlan, feeding_lanes, ramp
 from eta_bench.sim.snapshot import Snapshot
 from eta_bench.sim.world import Command
 
 LANE_SHIFT = 3.5  # [m] one lane sideways
+MERGE_GAP = 2.0  # [m] bumper gap a lane change leaves the new follower at least
+GAP_SPEED_BELOW = 3.0  # [m/s] aligning with a gap, the ego keeps at most this below the traffic
+LEAN_BESIDE = 1.0  # [m] boxes closer than this along the lane are beside each other
+LEAN_BRAKE = 5.0  # [m/s2] braking a lean may ask of the car behind (the traffic's IDM: comfortable
+# braking 5, at most 6)
+LEAN_BRAKE_HOLD = 6.0  # [m/s2] the same for a lean begun already (the traffic's braking limit)
+LEAN_TIME_MIN = 1.0  # [s] the ego's centre moves sideways no faster than this into the reach
+LEAN_REACH = 0.75  # [m] off its lane's centre, the ego is within the next lane's reach
+LEAN_SEEN = 2 / 3  # [-] share of the lean's ramp after which the ego's centre is within the
+# target lane's reach (lane width / 2 + 1 m of its centre, with a 1 m lean): the car behind brakes
 
 
 @dataclass
@@ -28,6 +38,10 @@ class Bridge:
     s_go: float = 0.0
     s_early: float = 0.0
     ramp: float = 8.0
+    lean: bool = False  # waiting: leaning towards the target lane (lean_safe)
+    s_lean: float = 0.0  # [m] route s where the lean's ramp starts
+    lean0: float = 0.0  # [m] the lean's offset when the change was released (its ramp starts there)
+    bound: float = 1e9  # [m] route s where the old lane stops being drivable
 
 
 @dataclass
@@ -62,8 +76,9 @@ def route_bridges(cfg: ExpertConfig, plan: RoutePlan) -> list[Bridge]:
         lanes = feeding_lanes(road, legs[k].lane, from_lane=legs[k - 1].lane)
         old = road.lane(legs[k - 1].lane)
         old_end = plan.s_of(old.position(old.length, 0.0), 1e9)
-        dead = min(sb + 40.0, old_end - 8.0 if old_end is not None else 1e9, plan.s[-1] - 5.0)
-        br = Bridge(sa, sb, D, lanes, max(dead, sb))
+        bound = min(old_end - 8.0 if old_end is not None else 1e9, plan.s[-1] - 5.0)
+        br = Bridge(sa, sb, D, lanes, max(min(sb + 40.0, bound), sb))
+        br.bound = bound
         # How far back the move may start: the stretch before s_a where the point D aside
         # of the old lane lies on the target road.
         br.s_early = sa
@@ -76,6 +91,10 @@ def route_bridges(cfg: ExpertConfig, plan: RoutePlan) -> list[Bridge]:
                 break
             br.s_early = float(q)
         out.append(br)
+    # A change followed by another may wait until the next one's own end, where its old lane
+    # runs on that far (HighwayExit: into the flow's lane, then onto the exit lane).
+    for a, b in zip(out, out[1:]):
+        a.deadline = max(a.deadline, min(b.s_b, a.bound))
     return out
 
 
@@ -94,7 +113,10 @@ def merge_time(cfg: ExpertConfig, dist, v, v_nom):
 def lane_safe(cfg: ExpertConfig, snap: Snapshot, acts: Actors, target_lanes, p_merge, t_m,
               v_m) -> bool:
     """MOBIL-like gap test: the ego at p_merge after t_m [s] at v_m [m/s] in one of
-    target_lanes; cars there at constant speed."""
+    target_lanes; cars there at constant speed. The new leader keeps leader_gap (more when the
+    ego is faster). The new follower, a car of the world's traffic that brakes (IDM) for a car
+    in its lane, keeps follower_time_gap plus MERGE_GAP and matches the ego's speed before it
+    comes within MERGE_GAP of the ego's rear, braking at most follower_brake."""
     ego = snap.ego.position
     for i, a in enumerate(acts.states):
         if a.kind not in VEHICLE_KINDS or a.lane is None or a.lane not in target_lanes:
@@ -111,13 +133,47 @@ def lane_safe(cfg: ExpertConfig, snap: Snapshot, acts: Actors, target_lanes, p_m
             if gap < cfg.lane_change_leader_gap + max(0.0, v_m - vv) * 1.5:
                 return False
         else:
-            dc = x_e - x_v
-            gap = dc - (a.length + EGO_L) / 2
-            if gap < vv * cfg.lane_change_follower_time_gap + 2.0:
+            gap = x_e - x_v - (a.length + EGO_L) / 2
+            if gap < vv * cfg.lane_change_follower_time_gap + MERGE_GAP:
                 return False
-            s_star = HW["s0"] + vv * HW["T"] + vv * (vv - v_m) / (2 * np.sqrt(HW["a"] * HW["b"]))
-            acc_f = -HW["a"] * (max(s_star, 0) / dc) ** 2
-            if acc_f < -cfg.lane_change_follower_brake:
+            closing = max(vv - v_m, 0.0)
+            if closing ** 2 / (2 * max(gap - MERGE_GAP, 0.1)) > cfg.lane_change_follower_brake:
+                return False
+    return True
+
+
+def lean_safe(cfg: ExpertConfig, snap: Snapshot, acts: Actors, plan: RoutePlan, target_lanes,
+              s_e, v, leaning: bool = False) -> bool:
+    """Whether the ego may lean towards target_lanes now. The traffic there takes a car within
+    lane width / 2 + 1 m of its lane for a leader, which the lean puts the ego in after LEAN_SEEN
+    of its ramp (t_l at the present speed): from then on the car behind brakes for the ego (IDM,
+    up to 6 m/s2), and a car beside it would be side-swiped. So no car there may be beside the
+    ego (boxes overlapping along the lane, LEAN_BESIDE to spare) from now to t_l at constant
+    speed, and the car behind must stop behind the ego from t_l on braking at most LEAN_BRAKE.
+    leaning: the ego leans already; a car behind that brakes already has seen it and brakes on
+    (IDM): the lean holds while no car is beside the ego."""
+    t_l = max(LEAN_SEEN * cfg.lane_change_ramp_min / max(v, 3.0), LEAN_TIME_MIN)
+    ego = snap.ego.position
+    if leaning and snap.ego.lane is not None and snap.ego.lane not in target_lanes:
+        # Part of the way there already: only the rest of the way to the reach is to come.
+        lat = abs(snap.road.lane(snap.ego.lane).local_coordinates(ego)[1])
+        t_l *= float(np.clip(1.0 - lat / LEAN_REACH, 0.0, 1.0))
+    for i, a in enumerate(acts.states):
+        if a.kind not in VEHICLE_KINDS or a.lane is None or a.lane not in target_lanes:
+            continue
+        h0 = snap.road.lane(a.lane).heading_at(0.0)
+        f = np.array([np.cos(h0), np.sin(h0)])
+        vv = acts.v[i]
+        reach = (a.length + EGO_L) / 2 + LEAN_BESIDE
+        d0 = float(np.dot(a.position - ego, f))  # > 0: ahead of the ego
+        d1 = d0 + (vv - v) * t_l
+        if min(d0, d1) < reach and max(d0, d1) > -reach:
+            return False  # beside the ego now or before the lean is seen
+        if d1 < 0 and not (leaning and a.accel_along < -cfg.forecast_brake_min):
+            gap = -d1 - (a.length + EGO_L) / 2
+            closing = max(vv - v, 0.0)
+            limit = LEAN_BRAKE_HOLD if leaning else LEAN_BRAKE
+            if closing ** 2 / (2 * max(gap - MERGE_GAP, 0.1)) > limit:
                 return False
     return True
 
@@ -129,8 +185,10 @@ def oncoming_stop(cfg: ExpertConfig, v: float) -> float:
     return v * cfg.overtake_oncoming_reaction + v * v / (2 * cfg.overtake_oncoming_decel)
 
 
-def gap_speed(snap: Snapshot, acts: Actors, lanes, v_nom):
-    """A speed that brings the ego beside the nearest usable gap of the target lane."""
+def gap_speed(cfg: ExpertConfig, snap: Snapshot, acts: Actors, lanes, v_nom):
+    """A speed that brings the ego beside the nearest gap of the target lane that lane_safe
+    would take at the traffic's speed (two car lengths, the leader gap, the follower's time
+    gap and MERGE_GAP, centre to centre)."""
     cars = [(float(np.dot(a.position, np.array([np.cos(a.heading), np.sin(a.heading)]))), a)
             for a in acts.states if a.kind in VEHICLE_KINDS and a.lane in lanes]
     if not cars:
@@ -144,7 +202,8 @@ def gap_speed(snap: Snapshot, acts: Actors, lanes, v_nom):
     edges = [-1e3] + xs + [1e3]
     for k in range(len(edges) - 1):
         lo, hi = edges[k], edges[k + 1]
-        need = 2 * 5.0 + v_tr * 1.5 + 8.0
+        need = (2 * EGO_L + cfg.lane_change_leader_gap + MERGE_GAP
+                + v_tr * cfg.lane_change_follower_time_gap)
         if hi - lo < need:
             continue
         mid = min(max(x_e, lo + 0.6 * need), hi - 0.4 * need)
@@ -152,7 +211,9 @@ def gap_speed(snap: Snapshot, acts: Actors, lanes, v_nom):
             best = mid
     if best is None:
         return max(v_tr - 2.0, 0.0)
-    return float(np.clip(v_tr + 0.3 * (best - x_e), 0.0, v_nom))
+    # Never far below the traffic's speed: slower, each gap would pass the ego before the car
+    # behind it could brake for the ego comfortably.
+    return float(np.clip(v_tr + 0.3 * (best - x_e), max(v_tr - GAP_SPEED_BELOW, 0.0), v_nom))
 
 
 class LateralPlanner:
@@ -210,12 +271,20 @@ class LateralPlanner:
             if b.state == "wait":
                 t_m = max(b.s_b - s_e, 1.0) / vm
                 p_m = plan.base[plan.index(b.s_b)]
-                if lane_safe(cfg, snap, acts, b.lanes, p_m, t_m, vm):
+                safe = lane_safe(cfg, snap, acts, b.lanes, p_m, t_m, vm)
+                if safe:
+                    if s_e > b.s_a - 3.0 and b.lean:
+                        self._release(b, s_e, v)  # from the lean, not back to the old lane
+                        return
                     if s_e > b.s_a - 3.0:
                         b.state = "native"
                         return
                 elif s_e > b.s_a - 3.0:
                     b.state = "deferred"
+                else:
+                    # Not yet at the change: already fall in beside a gap, so that the lean
+                    # (lean_safe) finds one before the ego has to slow for the deadline.
+                    self.v_align = gap_speed(cfg, snap, acts, b.lanes, v_nom)
                 if b.state == "wait" and b.s_early + 2.0 < s_e < b.s_a - 3.0:
                     # Early: where the target lane already runs beside the old one.
                     rp = self._ramp(v)
@@ -223,7 +292,10 @@ class LateralPlanner:
                     q = plan.index(s_e + rp + 2)
                     p_m = plan.base[q] + b.D * plan.right[q]
                     if lane_safe(cfg, snap, acts, b.lanes, p_m, t_m, v_m):
-                        b.state, b.s_go, b.ramp = "released", s_e + 1.0, rp
+                        self._release(b, s_e, v)
+                        self.v_align = None
+                    else:
+                        self._lean(b, snap, acts, s_e, v)
                     return
                 if b.state == "wait":
                     return
@@ -232,11 +304,31 @@ class LateralPlanner:
                 t_m = (rp + 2.0) / vm
                 p_m = plan.base[plan.index(s_e + rp + 2)]
                 if lane_safe(cfg, snap, acts, b.lanes, p_m, t_m, vm):
-                    b.state, b.s_go, b.ramp = "released", s_e + 1.0, rp
+                    self._release(b, s_e, v)
                 else:
                     self.gates.append((b.deadline, "lane_change_wait"))
-                    self.v_align = gap_speed(snap, acts, b.lanes, v_nom)
+                    self.v_align = gap_speed(cfg, snap, acts, b.lanes, v_nom)
+                    self._lean(b, snap, acts, s_e, v)
             return
+
+    def _release(self, b: Bridge, s_e, v) -> None:
+        """Start the lane change now, from where the lean has taken the path."""
+        b.lean0 = float(self._lean_offset(b, s_e + 1.0))
+        b.state, b.s_go, b.ramp, b.lean = "released", s_e + 1.0, self._ramp(v), False
+
+    def _lean(self, b: Bridge, snap, acts, s_e, v) -> None:
+        """Lean towards the target lane while lean_safe lets the ego; the ramp starts at the ego."""
+        ok = lean_safe(self.cfg, snap, acts, self.plan, b.lanes, s_e, v, b.lean)
+        if ok and not b.lean:
+            b.s_lean = s_e
+        b.lean = ok
+
+    def _lean_offset(self, b: Bridge, s):
+        """The lean's offset [m] from the old lane at route s (scalar or array)."""
+        if not b.lean:
+            return 0.0 * np.asarray(s)
+        nudge = np.sign(b.D) * min(self.cfg.lane_change_lean, abs(b.D))
+        return nudge * ramp((np.asarray(s) - b.s_lean) / self.cfg.lane_change_ramp_min)
 
     def _emergency(self, snap, acts, s_e, v, v_nom) -> None:
         cfg = self.cfg
@@ -268,7 +360,7 @@ class LateralPlanner:
                                              "emergency"))
                     self.ev_yield = True
                     return
-                self.v_align = gap_speed(snap, acts, lanes, v_nom)
+                self.v_align = gap_speed(cfg, snap, acts, lanes, v_nom)
             return
 
     def _overtake(self, snap, acts, s_e, v, v_nom) -> None:
@@ -360,9 +452,9 @@ class LateralPlanner:
             if lane_safe(cfg, snap, acts, lanes, p_m, t_m, v_m):
                 self.shifts.append(Shift(s0, rp, np.inf, 0.0, -LANE_SHIFT, "overtake"))
             else:
-                self.v_align = gap_speed(snap, acts, lanes, v_nom)
+                self.v_align = gap_speed(cfg, snap, acts, lanes, v_nom)
                 if s_a - s_e < cfg.idm_obstacle_s0 + EGO_L + 2 * cfg.lane_change_ramp_min \
-                        and self.lean is None:
+                        and self.lean is None and lean_safe(cfg, snap, acts, plan, lanes, s_e, v):
                     # Lean towards the side lane (as a deferred lane change does): its traffic
                     # takes a car within lane width / 2 + 1 m of its lane for a leader and
                     # stops behind it, which opens the gap.
@@ -470,17 +562,21 @@ class LateralPlanner:
     def _compute_shift(self) -> np.ndarray:
         s = self.plan.s
         sh = np.zeros(self.plan.P)
+        blocked = False  # an earlier change has not begun: later ones keep to the old lane too
         for b in self.bridges:
-            if b.state in ("deferred", "released"):
+            if blocked and b.state == "wait":
+                sh -= b.D * np.clip((s - b.s_a) / max(b.s_b - b.s_a, 1.0), 0, 1)
+            blocked = blocked or b.state in ("wait", "deferred")
+            if b.state in ("wait", "deferred", "released") and (b.state != "wait" or b.lean):
                 # Offset from the old lane: the path's own (lin) against the planned one.
                 lin = b.D * np.clip((s - b.s_a) / max(b.s_b - b.s_a, 1.0), 0, 1)
                 if b.state == "released":
-                    off = b.D * ramp((s - b.s_go) / b.ramp)
+                    off = b.lean0 + (b.D - b.lean0) * ramp((s - b.s_go) / b.ramp)
                 else:
                     # Waiting: lean towards the target lane (an indicator highway-env's traffic
-                    # understands: a car within lane width / 2 + 1 m of its lane is a leader).
-                    nudge = np.sign(b.D) * min(self.cfg.lane_change_nudge, abs(b.D))
-                    off = nudge * ramp((s - b.s_a + 3.0) / self.cfg.lane_change_ramp_min)
+                    # understands: a car within lane width / 2 + 1 m of its lane is a leader),
+                    # where lean_safe lets it.
+                    off = self._lean_offset(b, s)
                 sh += off - lin
         for x in self.shifts:
             up = ramp((s - x.s0) / max(x.r_in, 1e-3))
