@@ -132,3 +132,66 @@ def test_bicycles_at_the_lane_edge_are_passed_inside_the_own_lane(cfg):
     later = dataclasses.replace(snap, actors=(bike(s1 + 1.0, 2),))
     lp.update(later, actors_near(later, plan.base[plan.index(s_e2)], 80.0), s_e2, v, 12.0)
     assert lp.shifts == [sh] and sh.s1 == pytest.approx(s1 + 1.0 + 0.9 + 2.5 + 2.0, abs=1.0)  # 1 m path steps
+
+
+def _target_lane(snap):
+    """The ego's lane on SequentialLaneChange's three-lane road and the one to its left."""
+    a, b, i = snap.ego.lane
+    other = (a, b, i - 1)
+    return snap.road.lane(other), other
+
+
+def test_lane_safe_follower_by_the_braking_it_needs(cfg):
+    """A car behind in the target lane lets the ego in when it keeps the time gap and matches
+    the ego's speed braking at most follower_brake; closing faster on the same gap, it does not."""
+    snap = dataclasses.replace(snapshot_of("SequentialLaneChange"), actors=())
+    ln, other = _target_lane(snap)
+    s0, _ = ln.local_coordinates(snap.ego.position)
+    p_m, t_m, v_m = ln.position(s0, 0.0), 0.0, 10.0
+    vv = 12.0
+    gap_t = vv * cfg.lane_change_follower_time_gap + lt.MERGE_GAP  # the time gap's least gap
+    # Closing at 2 m/s: (2^2) / (2 (gap - MERGE_GAP)) <= follower_brake from gap_t on.
+    ok_gap = max(gap_t, lt.MERGE_GAP + 4.0 / (2 * cfg.lane_change_follower_brake)) + 0.5
+
+    def safe(gap, v_follow):
+        c = 4.6 / 2 + 2.5 + gap  # centre distance behind the ego
+        car = actor(*ln.position(s0 - c, 0.0), heading=ln.heading_at(s0), speed=v_follow,
+                    lane=other)
+        s2 = dataclasses.replace(snap, actors=(car,))
+        return lt.lane_safe(cfg, s2, actors_near(s2, snap.ego.position, 60.0), {other}, p_m,
+                            t_m, v_m)
+
+    assert safe(ok_gap, vv)
+    assert not safe(gap_t - 0.5, vv)  # inside the time gap
+    # The same gap, closing at 10 m/s: 100 / (2 (gap - 2)) is far above follower_brake.
+    assert not safe(ok_gap, 20.0)
+
+
+def test_lean_only_where_no_car_is_beside_and_the_car_behind_can_brake(cfg):
+    """A lean puts the ego within the target lane's reach: not while a car rides beside the ego
+    or comes beside it before the lean is seen, nor when the car behind would need more than
+    LEAN_BRAKE to stay behind it; a car far behind, or one ahead clear of the ego, is no bar."""
+    snap = dataclasses.replace(snapshot_of("SequentialLaneChange"), actors=())
+    plan = RoutePlan(cfg, snap)
+    ln, other = _target_lane(snap)
+    s_e = plan.locate(snap.ego.position, 0.0)
+    s0, _ = ln.local_coordinates(snap.ego.position)
+    v = 8.0
+
+    def lean(d, speed, brake=False):
+        car = actor(*ln.position(s0 + d, 0.0), heading=ln.heading_at(s0), speed=speed,
+                    lane=other, ax=-3.0 if brake else 0.0)
+        s2 = dataclasses.replace(snap, actors=(car,))
+        return lt.lean_safe(cfg, s2, actors_near(s2, snap.ego.position, 60.0), plan, {other},
+                            s_e, v)
+
+    assert lean(0.0, v) is False  # beside
+    assert lean(12.0, v) is True  # ahead, clear
+    assert lean(-40.0, v + 2.0) is True  # far behind, a little faster
+    # 9 m behind (centres) at 14 m/s: beside the ego before the lean is seen.
+    assert lean(-9.0, 14.0) is False
+    # 25 m behind at 20 m/s: not beside by then, but 12 m/s to shed in a few metres.
+    t_l = max(lt.LEAN_SEEN * cfg.lane_change_ramp_min / v, lt.LEAN_TIME_MIN)
+    d1 = -25.0 + 12.0 * t_l
+    gap = -d1 - (4.6 + 5.0) / 2
+    assert 144.0 / (2 * (gap - lt.MERGE_GAP)) > lt.LEAN_BRAKE and lean(-25.0, 20.0) is False
