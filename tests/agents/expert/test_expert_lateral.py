@@ -195,3 +195,26 @@ def test_lean_only_where_no_car_is_beside_and_the_car_behind_can_brake(cfg):
     d1 = -25.0 + 12.0 * t_l
     gap = -d1 - (4.6 + 5.0) / 2
     assert 144.0 / (2 * (gap - lt.MERGE_GAP)) > lt.LEAN_BRAKE and lean(-25.0, 20.0) is False
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("route_id", ["0067", "0089", "0153"])
+def test_former_lane_change_collisions_drive_clean(route_id):
+    """bench2drive220 routes where the ego leaned into a car beside it while waiting to change
+    lane (HighwayExit 0067, MergerIntoSlowTraffic 0089, SequentialLaneChange 0153): they complete
+    without a collision now."""
+    from eta_bench.agents.expert import ExpertAgent
+    from eta_bench.record import EventKind
+    from eta_bench.runner import env_seed
+    from eta_bench.scenarios.gym import make_env
+    from eta_bench.scenarios.suites import load_suite
+
+    route = next(r for r in load_suite("bench2drive220").routes if r.route_id == route_id)
+    env = make_env(route)
+    env.reset(seed=env_seed(route, 0))
+    agent = ExpertAgent()
+    agent.reset(route)
+    while env.termination is None:
+        env.tick(agent.act(env.observation((), privileged=True)))
+    assert env.monitor.termination.value == "reached"
+    assert not [e for e in env.monitor.events if e.kind == EventKind.COLLISION_VEHICLE]
