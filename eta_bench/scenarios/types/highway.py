@@ -5,6 +5,8 @@ own routes of each type (spec section 4), as in junction.py.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from eta_bench.scenarios.registry import Range, scenario
@@ -64,6 +66,9 @@ def merger_slow(p, rng):
     return w
 
 
+SOURCE_PAST_EXIT = 80.0  # [m] InterurbanActorFlow's source lies at least this far past the exit
+
+
 @scenario("InterurbanActorFlow", **flow_ranges((15, 16), (42, 53), (78, 98)),
           speed_limit=SPEED_HIGHWAY)
 def interurban_flow(p, rng):
@@ -71,8 +76,9 @@ def interurban_flow(p, rng):
     the oncoming lane (no prefill), oncoming background traffic off.
 
     Approximates: one lane each way; the exit is a 35-degree arc of 30 m radius across the
-    oncoming lane; the flow's source lies 84-135 m ahead of the trigger (at least 40 m past the
-    exit)."""
+    oncoming lane; the flow's source lies 84-135 m ahead of the trigger and at least 80 m past the
+    exit (Bench2Drive's flow starts behind the ego: its cars are in view long before they reach
+    the crossing; a source 40 m past the exit put cars 1.5-2 s from it after the ego had gone)."""
     length = draw(rng, (106.0, 159.0))
     trig = draw(rng, (4.0, 8.0))
     radius, angle = 30.0, 35.0
@@ -80,12 +86,20 @@ def interurban_flow(p, rng):
     turn_at = draw(rng, (77.0, min(133.0, length - 20.0)))
     x0 = 40.0
     exit_at = x0 + turn_at - lead
-    far = max(x0 + trig + draw(rng, (84.0, 135.0)), exit_at + 40.0)
+    far = max(x0 + trig + draw(rng, (84.0, 135.0)), exit_at + SOURCE_PAST_EXIT)
     arc_len = radius * np.radians(angle)
     tail_len = length - (turn_at - lead) - arc_len
     layout = roads.left_exit_road(far, exit_at, float(p["speed_limit"]), exit_angle_deg=angle,
                                   exit_radius=radius, exit_length=tail_len + 10.0,
                                   name=p.get("town", "interurban"))
+    # The arc crosses the oncoming lane 10-17 m past the exit's start, outside the layout's
+    # 7 m box: the box (where the ego yields, and the traffic's junction rules apply) is made
+    # to hold that crossing, from the approach's end to 1 m past the lane's far edge.
+    jn0 = layout.junctions[0]
+    x_far = float(np.sqrt(radius ** 2 - (radius - 1.5 * W) ** 2)) + 1.0
+    half = 0.5 * (x_far + W)
+    layout.junctions[0] = dataclasses.replace(
+        jn0, center=np.array([exit_at - W + half, float(jn0.center[1])]), radius=half)
     w = World(layout, rng)
     j = layout.junctions[0]
     w.set_route([Leg(j.approaches[1], x0, exit_at),
