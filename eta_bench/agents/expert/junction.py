@@ -214,19 +214,14 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
     i_x = plan.index(s_out + 6.0)
     p_x, f_x = path[i_x], plan.fwd[i_x]
     exit_lane = snap.road.closest_lane(p_x, float(np.arctan2(f_x[1], f_x[0])))
-    out = []
-    for a in cand:
-        if a.kind in WALKER_KINDS:
-            p, _ = ctrv(a.position, a.heading, a.speed, a.yaw_rate, t)
-            op, lanes = p[0], []
-        else:
-            op, lanes = follow_lane(snap, a, t)  # Shape: (T, 2)
-        lanes = tuple(tuple(li) for li in lanes if li is not None)
+    def meet(a, op, lanes):
+        """The conflict with actor a driving along op (T, 2) on lanes, or None."""
         on_lane = a.kind == "vehicle" and len(lanes) > 0
         if exit_lane[:2] in {li[:2] for li in lanes}:
             # Same exit as the ego: a merge. The other, behind the ego's exit point when
             # the ego gets there, must keep a time gap, and match the ego's speed braking at
-            # most follower_brake before it comes within MERGE_GAP of the ego's rear.
+            # most follower_brake before it comes within MERGE_GAP of the ego's rear (or
+            # yield: so reacting and braking at yield_decel).
             k = min(int(round(t_x / dt)), len(t) - 1)
             d = float(np.dot(p_x - op[k], f_x))
             vf = a.speed
@@ -236,21 +231,24 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
                 if gap >= vf * cfg.lane_change_follower_time_gap + MERGE_GAP and \
                         closing ** 2 / (2 * max(gap - MERGE_GAP, 0.1)) <= \
                         cfg.lane_change_follower_brake:
-                    continue
+                    return None
                 room = gap - MERGE_GAP - closing * cfg.junction_yield_reaction
                 slack = room - closing ** 2 / (2 * cfg.junction_yield_decel)
-                out.append(Conflict(a, True, on_lane and slack >= 0.0, lanes, slack,
-                                    t_x + cfg.junction_yield_reaction))
-                continue
+                return Conflict(a, True, on_lane and slack >= 0.0, lanes, slack,
+                                t_x + cfg.junction_yield_reaction)
+            # Ahead of the ego's exit point then: the ego follows it out (IDM's business)
+            # where it leaves MERGE_GAP and half a second behind it and is no slower.
+            if -d - (EGO_L + a.length) / 2 >= MERGE_GAP + 0.5 * v_x and vf >= v_x - 0.5:
+                return None
         # A walker crosses the box's edges: the ego meets it until its rear has left the box.
         box = in_box if a.kind in VEHICLE_KINDS else ss <= s_out + EGO_L / 2 + 1.0
         if not box.any():
-            continue
+            return None
         d = circle_gap(ep[box], eh[box], op, headings(op, a.heading), a.length)  # (Te, T)
         r_a = cfg.junction_radius if a.kind in VEHICLE_KINDS else body_radius(a.length, a.width)
         close = d < cfg.junction_radius + r_a + cfg.junction_close_margin
         if not close.any():
-            continue
+            return None
         ie, io = np.nonzero(close)
         dtm = t[io] - te[box][ie]  # > 0: the other gets there after the ego
         if a.kind in VEHICLE_KINDS:
@@ -258,10 +256,9 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
         else:
             before, after = cfg.junction_walker_pet_before, cfg.junction_walker_pet_after
         if not np.any((dtm > -before) & (dtm < after)):
-            continue
+            return None
         if not on_lane:
-            out.append(Conflict(a, False, False, lanes, -np.inf))
-            continue
+            return Conflict(a, False, False, lanes, -np.inf)
         # It yields where, reacting yield_reaction after the ego first comes near its path and
         # then braking at yield_decel, it meets the ego nowhere in the PET window.
         t_enter = float(te[box][ie.min()])
@@ -270,8 +267,61 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
         near = (t[None, :] - te[box][:, None] > -before) & (t[None, :] - te[box][:, None] < after)
         slack = float(np.min(np.where(near, db, np.inf))) - (
             cfg.junction_radius + r_a + cfg.junction_close_margin + cfg.junction_yield_margin)
-        out.append(Conflict(a, False, slack >= 0.0, lanes, slack,
-                            t_enter + cfg.junction_yield_reaction))
+        return Conflict(a, False, slack >= 0.0, lanes, slack,
+                        t_enter + cfg.junction_yield_reaction)
+
+    out = []
+    for a in cand:
+        if a.kind in WALKER_KINDS:
+            p, _ = ctrv(a.position, a.heading, a.speed, a.yaw_rate, t)
+            c = meet(a, p[0], ())
+            if c is not None:
+                out.append(c)
+            continue
+        # A car on its approach may take any connector: it meets the ego if it does on one of
+        # them, and yields only if it does on all those.
+        found = [c for op, lanes in car_paths(snap, a, t)
+                 if (c := meet(a, op, lanes)) is not None]
+        if found:
+            out.append(Conflict(a, all(c.merge for c in found), all(c.yields for c in found),
+                                tuple(dict.fromkeys(li for c in found for li in c.lanes)),
+                                min(c.slack for c in found), min(c.t_brake for c in found)))
+    return out
+
+
+def car_paths(snap: Snapshot, a: ActorState, t: np.ndarray) -> list[tuple[np.ndarray, tuple]]:
+    """Where a car may drive at its present speed: along its lane and the likeliest successors
+    (forecast.follow_lane) and, on a lane that ends in a junction, along each other connector
+    it may take and the lane that follows it. Returns (positions (T, 2), lanes) per path."""
+    op, lanes = follow_lane(snap, a, t)
+    lanes = tuple(tuple(li) for li in lanes if li is not None)
+    out = [(op, lanes)]
+    if len(lanes) < 2 or a.speed < 0.05:
+        return out
+    road = snap.road
+    first = road.lane(lanes[0])
+    s0, _ = first.local_coordinates(a.position)
+    for conn in first.successors:
+        conn = tuple(conn)
+        if conn == lanes[1] or road.lane(conn).junction < 0 or conn[1] == lanes[0][0]:
+            continue
+        seq = [lanes[0], conn]
+        nxt = road.lane(conn).successors
+        if nxt:
+            seq.append(tuple(nxt[0]))
+        pts, cum, off = [first.position(s0, 0.0)[None]], [np.array([0.0])], first.length - s0
+        keep = first.s > s0
+        pts.append(first.points[keep])
+        cum.append(first.s[keep] - s0)
+        for li in seq[1:]:
+            g = road.lane(li)
+            pts.append(g.points[1:])
+            cum.append(off + g.s[1:])
+            off += g.length
+        P, S = np.concatenate(pts), np.concatenate(cum)
+        dist = a.speed * np.asarray(t, dtype=float)
+        out.append((np.stack([np.interp(dist, S, P[:, 0]), np.interp(dist, S, P[:, 1])], 1),
+                    tuple(seq)))
     return out
 
 
