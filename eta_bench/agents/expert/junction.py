@@ -336,7 +336,8 @@ def braked(op: np.ndarray, speed: float, t: np.ndarray, t_brake: float, decel: f
     keep = np.concatenate([[True], seg > 1e-9])
     if keep.sum() < 2:
         return op.copy()
-    return np.stack([np.interp(dist, S[keep], op[keep, 0]), np.interp(dist, S[keep], op[keep, 1])], 1)
+    return np.stack([np.interp(dist, S[keep], op[keep, 0]),
+                     np.interp(dist, S[keep], op[keep, 1])], 1)
 
 
 def assume_yielding(cfg: ExpertConfig, gates: list, acts, now: float):
