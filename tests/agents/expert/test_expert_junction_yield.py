@@ -132,3 +132,21 @@ def test_box_view_stops_the_ego_forecast_where_the_gate_holds_it(cfg):
     assert jc.box_view(cfg, [gate], acts, s_e, 8.0, 0.0)[1] is None
     gate.hold = None
     assert jc.box_view(cfg, [gate], acts, s_e, 2.0, 0.0)[1] is None
+
+
+def test_a_car_on_its_approach_may_take_every_connector(cfg):
+    """On the oncoming approach a car's turn does not show yet: it is forecast along each
+    connector out of its lane, the likeliest (straight on) first."""
+    snap, plan, gate, onc = _setup(cfg)
+    car = _oncoming(snap, onc, 20.0)
+    t = np.arange(0.0, 8.0 + 1e-9, 0.25)
+    paths = jc.car_paths(snap, car, t)
+    jn = snap.road.junctions[0]
+    conns = {li for (k, m), li in jn.connectors if k == 3}
+    assert len(paths) == len(conns) and {lanes[1] for _, lanes in paths} == conns
+    straight = dict(jn.connectors)[(3, 1)]
+    assert paths[0][1][1] == straight
+    for op, lanes in paths:  # each at the car's speed along its own lanes
+        assert np.allclose(np.linalg.norm(np.diff(op, axis=0), axis=1), 8.0 * 0.25, atol=0.05)
+        end = snap.road.lane(lanes[-1])
+        assert min(abs(end.local_coordinates(op[-1])[1]), 99) < 0.1
