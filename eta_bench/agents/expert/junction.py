@@ -15,6 +15,8 @@ from eta_bench.sim.snapshot import ActorState, Snapshot
 
 MERGE_GAP = 2.0  # [m] bumper gap a merge leaves the new follower at least
 STANDING = 0.3  # [m/s]
+TURN_DECEL, TURN_LAT_ACC = 3.0, 4.0  # [m/s2] a car turns only where it can slow to take the arc
+GO_PATIENCE = 1.5  # [s] a committed ego still standing this long after it went asks again
 
 
 @dataclass
@@ -23,7 +25,8 @@ class Gate:
     where the ego's centre first comes within reach of another arm's lanes [m], and whether the
     ego has committed to go; claimed: the lanes whose cars the ego took to yield to it when it
     went (conflicts); hold: route s of the ego's front where the gate holds it now, or None.
-    A committed ego that stops in the box after it has moved asks the gate again."""
+    A committed ego that stands after it has moved, or has not set off GO_PATIENCE after it
+    went, asks the gate again."""
 
     s_in: float
     s_out: float
@@ -34,6 +37,7 @@ class Gate:
     claimed: frozenset = field(default_factory=frozenset)
     hold: float | None = None
     rolling: bool = False  # it has moved since it went
+    went_at: float = 0.0  # [s] snapshot time it went
     brake_at: float = 0.0  # [s] snapshot time from which the claimed cars brake for the ego
 
 
@@ -292,7 +296,8 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
 def car_paths(snap: Snapshot, a: ActorState, t: np.ndarray) -> list[tuple[np.ndarray, tuple]]:
     """Where a car may drive at its present speed: along its lane and the likeliest successors
     (forecast.follow_lane) and, on a lane that ends in a junction, along each other connector
-    it may take and the lane that follows it. Returns (positions (T, 2), lanes) per path."""
+    it may take (braking at TURN_DECEL from now, it can take its arc at TURN_LAT_ACC) and the
+    lane that follows it. Returns (positions (T, 2), lanes) per path."""
     op, lanes = follow_lane(snap, a, t)
     lanes = tuple(tuple(li) for li in lanes if li is not None)
     out = [(op, lanes)]
@@ -301,10 +306,15 @@ def car_paths(snap: Snapshot, a: ActorState, t: np.ndarray) -> list[tuple[np.nda
     road = snap.road
     first = road.lane(lanes[0])
     s0, _ = first.local_coordinates(a.position)
+    d_conn = max(first.length - s0 - a.length / 2, 0.0)
     for conn in first.successors:
         conn = tuple(conn)
         if conn == lanes[1] or road.lane(conn).junction < 0 or conn[1] == lanes[0][0]:
             continue
+        g = road.lane(conn)
+        turn = abs((g.headings[-1] - g.headings[0] + np.pi) % (2 * np.pi) - np.pi)
+        if turn > 0.1 and a.speed ** 2 - 2 * TURN_DECEL * d_conn > TURN_LAT_ACC * g.length / turn:
+            continue  # too fast to take that turn even braking from now
         seq = [lanes[0], conn]
         nxt = road.lane(conn).successors
         if nxt:
@@ -442,7 +452,8 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
         g.hold = None
         if g.state == "go" and v > 1.0:
             g.rolling = True
-        if g.state == "go" and g.rolling and v < STANDING and s_e < g.s_out:
+        if g.state == "go" and v < STANDING and s_e < g.s_out and (
+                g.rolling or snap.time - g.went_at > GO_PATIENCE):
             # Stopped in the box after all (the box forecast): ask again.
             g.state, g.claimed = "wait", frozenset()
         if s_e > g.s_out:
@@ -461,7 +472,7 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
             continue  # lights handle it
         conf = conflicts(cfg, plan, snap, path, s_e, v, v0, g.s_out)
         if front > g.s_in - 2.0 and all(c.yields for c in conf) and (conf or v > 1.0):
-            g.state, g.rolling = "go", v > 1.0
+            g.state, g.rolling, g.went_at = "go", v > 1.0, snap.time
             g.brake_at = snap.time + min((c.t_brake for c in conf), default=0.0)
             # The yielding cars' lanes and where they may turn (a turn shows only on the connector).
             lanes = {li for c in conf for li in c.lanes}
