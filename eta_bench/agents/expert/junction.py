@@ -178,16 +178,12 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
 
     A car (not an emergency vehicle) on its lane yields where, reacting yield_reaction after
     the ego first comes into its path and braking at yield_decel, it stands yield_margin short
-    of the first point where it would meet the ego's path; a car joining the ego's exit yields
-    where, so reacting, it can slow to the ego's speed at yield_decel keeping MERGE_GAP."""
+    of the first point where it would meet the ego's path; a car joining the ego's exit behind
+    it does not (a merge needs a gap), unless it only may turn there (car_paths) and, reacting
+    so, can slow to the ego's speed at yield_decel keeping MERGE_GAP."""
     dt = 0.25
     t = np.arange(0.0, cfg.junction_horizon + 1e-9, dt)
     vv = np.minimum(np.maximum(v, 0.0) + cfg.junction_go_acc * t, max(v0, 1.0))
-    if v < 1.0:
-        # From (nearly) standing the ego's acceleration builds up at the control's jerk limit.
-        acc = np.minimum(cfg.control_jerk * t, cfg.junction_go_acc)
-        vv = np.minimum(np.maximum(v, 0.0) + np.concatenate(
-            [[0.0], np.cumsum(0.5 * (acc[1:] + acc[:-1]) * dt)]), max(v0, 1.0))
     ss = s_e + np.concatenate([[0.0], np.cumsum(0.5 * (vv[1:] + vv[:-1]) * dt)])
     # A leader on the path heading its way bounds the speed-up: the ego stays its standstill
     # gap behind it, the leader at constant speed (a car crossing the path is no leader here).
@@ -218,14 +214,14 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
     i_x = plan.index(s_out + 6.0)
     p_x, f_x = path[i_x], plan.fwd[i_x]
     exit_lane = snap.road.closest_lane(p_x, float(np.arctan2(f_x[1], f_x[0])))
-    def meet(a, op, lanes):
-        """The conflict with actor a driving along op (T, 2) on lanes, or None."""
+    def meet(a, op, lanes, maybe=False):
+        """The conflict with actor a driving along op (T, 2) on lanes (maybe: a path it may
+        take, not its likeliest), or None."""
         on_lane = a.kind == "vehicle" and len(lanes) > 0
         if exit_lane[:2] in {li[:2] for li in lanes}:
             # Same exit as the ego: a merge. The other, behind the ego's exit point when
             # the ego gets there, must keep a time gap, and match the ego's speed braking at
-            # most follower_brake before it comes within MERGE_GAP of the ego's rear (or
-            # yield: so reacting and braking at yield_decel).
+            # most follower_brake before it comes within MERGE_GAP of the ego's rear.
             k = min(int(round(t_x / dt)), len(t) - 1)
             d = float(np.dot(p_x - op[k], f_x))
             vf = a.speed
@@ -236,14 +232,14 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
                         closing ** 2 / (2 * max(gap - MERGE_GAP, 0.1)) <= \
                         cfg.lane_change_follower_brake:
                     return None
+                # Merging in front of a car that joins the exit is not claimed: it is a gap or
+                # nothing. A car that may still turn into the exit (not its likeliest path) has
+                # to slow for the turn: it yields where, reacting late, it can slow to the
+                # ego's speed at yield_decel keeping MERGE_GAP.
                 room = gap - MERGE_GAP - closing * cfg.junction_yield_reaction
                 slack = room - closing ** 2 / (2 * cfg.junction_yield_decel)
-                return Conflict(a, True, on_lane and slack >= 0.0, lanes, slack,
+                return Conflict(a, True, maybe and on_lane and slack >= 0.0, lanes, slack,
                                 t_x + cfg.junction_yield_reaction)
-            # Ahead of the ego's exit point then: the ego follows it out (IDM's business)
-            # where it leaves MERGE_GAP and half a second behind it and is no slower.
-            if -d - (EGO_L + a.length) / 2 >= MERGE_GAP + 0.5 * v_x and vf >= v_x - 0.5:
-                return None
         # A walker crosses the box's edges: the ego meets it until its rear has left the box.
         box = in_box if a.kind in VEHICLE_KINDS else ss <= s_out + EGO_L / 2 + 1.0
         if not box.any():
@@ -284,8 +280,8 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
             continue
         # A car on its approach may take any connector: it meets the ego if it does on one of
         # them, and yields only if it does on all those.
-        found = [c for op, lanes in car_paths(snap, a, t)
-                 if (c := meet(a, op, lanes)) is not None]
+        found = [c for k, (op, lanes) in enumerate(car_paths(snap, a, t))
+                 if (c := meet(a, op, lanes, k > 0)) is not None]
         if found:
             out.append(Conflict(a, all(c.merge for c in found), all(c.yields for c in found),
                                 tuple(dict.fromkeys(li for c in found for li in c.lanes)),
@@ -482,7 +478,7 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
         if not conf:
             continue
         nose = None
-        if all(c.actor.kind in VEHICLE_KINDS for c in conf):
+        if all(c.actor.kind in VEHICLE_KINDS and not c.merge for c in conf):
             nose = nose_s(cfg, plan, snap, path, max(s_e, stop_s - EGO_L / 2), g.s_out)
         if nose is not None:
             stop_s = max(stop_s, nose + EGO_L / 2)
