@@ -215,6 +215,24 @@ def test_blocking_an_emergency_vehicle_is_judged_along_its_own_heading(aside, bl
     assert p.kinds() == ([EventKind.YIELD_EMERGENCY] if blocks else []), aside
 
 
+@pytest.mark.parametrize("x, y, ticks, blocks", [
+    (20.0, 0.0, 85, True),  # 10 m ahead in its lane, 4.25 s
+    (20.0, 0.0, 70, False),  # 3.5 s: not more than 4 s yet
+    (35.0, 0.0, 85, False),  # 25 m ahead: not within 25 m
+    (34.9, 0.0, 85, True),
+    (20.0, 2.0, 85, False),  # 2 m aside: not within 2 m
+])
+def test_blocking_an_emergency_vehicle_within_its_limits(x, y, ticks, blocks):
+    p = Probe(roads.straight_road(400.0, 2))
+    p.w.add_car(LANE, 10.0, 0.0, cls=ac.EmergencyVehicle)
+    for _ in range(ticks):
+        p.at(x, y=y, speed=0.0)
+    assert p.kinds() == ([EventKind.YIELD_EMERGENCY] if blocks else []), (x, y, ticks)
+    if blocks:
+        assert p.m.events[0].detail == (f"Agent failed to yield to an emergency vehicle at "
+                                        f"(x={x:.1f}, y=0.0, z=0.0)")
+
+
 # --- collisions: de-duplication ---------------------------------------------------------------
 
 def _parked(w, x=30.0):
@@ -613,6 +631,7 @@ def test_scenario_timeout_after_more_than_its_time_in_the_zone():
     for _ in range(15):  # 5.25 s
         p.at(20.0, speed=0.0)
     assert p.kinds() == [EventKind.SCENARIO_TIMEOUT]
+    assert p.m.events[0].detail == "Agent timed out a scenario at (x=20.0, y=0.0, z=0.0)"
     p.walk(20.0, 60.0, speed=5.0)
     assert p.kinds() == [EventKind.SCENARIO_TIMEOUT]  # once
 
