@@ -67,6 +67,10 @@ class ExpertConfig:
     junction_conflict_margin: float = 0.6
     junction_wait_back: float = 0.5
     junction_creep: float = 2.5
+    junction_yield_decel: float = 3.5
+    junction_yield_reaction: float = 0.5
+    junction_yield_margin: float = 1.0
+    junction_nose_clear: float = 0.5
     lane_change_follower_brake: float = 2.0
     lane_change_follower_time_gap: float = 0.8
     lane_change_leader_gap: float = 4.0

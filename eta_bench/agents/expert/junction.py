@@ -1,25 +1,32 @@
 """Junctions and yielding: where the ego waits before a junction and whether it may go now."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from eta_bench.agents.expert.config import EGO_L, VEHICLE_KINDS, WALKER_KINDS, ExpertConfig
-from eta_bench.agents.expert.forecast import ctrv, follow_lane
+from eta_bench.agents.expert.config import EGO_L, EGO_W, VEHICLE_KINDS, WALKER_KINDS, ExpertConfig
+from eta_bench.agents.expert.forecast import actors_near, ctrv, follow_lane
 from eta_bench.agents.expert.route import RoutePlan
+from eta_bench.agents.expert.speed import leaders
 from eta_bench.sim import roads
-from eta_bench.sim.snapshot import Snapshot
+from eta_bench.sim.snapshot import ActorState, Snapshot
 
 MERGE_GAP = 2.0  # [m] bumper gap a merge leaves the new follower at least
 STANDING = 0.3  # [m/s]
+TURN_DECEL, TURN_LAT_ACC = 3.0, 4.0  # [m/s2] a car turns only where it can slow to take the arc
+GO_PATIENCE = 1.5  # [s] a committed ego still standing this long after it went asks again
 
 
 @dataclass
 class Gate:
     """A junction on the route: entry and exit route s [m], whether a light controls the entry,
     where the ego's centre first comes within reach of another arm's lanes [m], and whether the
-    ego has committed to go."""
+    ego has committed to go; claimed: the lanes whose cars the ego took to yield to it when it
+    went (conflicts); hold: route s of the ego's front where the gate holds it now, or None.
+    A committed ego that stands after it has moved, or has not set off GO_PATIENCE after it
+    went, asks the gate again."""
 
     s_in: float
     s_out: float
@@ -27,6 +34,11 @@ class Gate:
     signalised: bool
     s_conflict: float
     state: str = "wait"  # wait | go
+    claimed: frozenset = field(default_factory=frozenset)
+    hold: float | None = None
+    rolling: bool = False  # it has moved since it went
+    went_at: float = 0.0  # [s] snapshot time it went
+    brake_at: float = 0.0  # [s] snapshot time from which the claimed cars brake for the ego
 
 
 def junction_gates(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot) -> list[Gate]:
@@ -114,26 +126,37 @@ def body_radius(length: float, width: float) -> float:
     return float(np.hypot(length / 6, width / 2))
 
 
+@dataclass
+class Conflict:
+    """An actor the ego would meet crossing now (junction_clear's test): whether it is a merge
+    (it joins the ego's exit behind it), and whether it yields: a car on its lane that, braking
+    comfortably once the ego is in its path, stops short of where it would meet it."""
+
+    actor: ActorState
+    merge: bool
+    yields: bool
+    lanes: tuple = ()
+    slack: float = 0.0  # [m] room it would have left standing (negative: it cannot stop so)
+    t_brake: float = 0.0  # [s] from now: when it would brake for the ego
+
+
 def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, v0,
                    s_out) -> bool:
-    """Whether the ego, going now, crosses the junction without meeting anyone: the ego along
-    its path accelerating at go_acc, each other car along its lane (forecast.follow_lane), each
-    moving walker (pedestrian or bicycle) at constant speed and yaw rate; a conflict is a pair
-    of positions whose 3-circle models come closer than the two circle radii and close_margin
-    within the PET window (two cars side by side in their lanes do not)."""
-    dt = 0.25
-    t = np.arange(0.0, cfg.junction_horizon + 1e-9, dt)
-    vv = np.minimum(np.maximum(v, 0.0) + cfg.junction_go_acc * t, max(v0, 1.0))
-    ss = s_e + np.concatenate([[0.0], np.cumsum(0.5 * (vv[1:] + vv[:-1]) * dt)])
-    mask = ss <= s_out + 12.0
-    if not mask.any():
-        return True
-    ss, te = ss[mask], t[mask]
-    ep = plan.points(path, ss)
-    eh = headings(plan.points(path, np.append(ss, ss[-1] + 1.0)), 0.0)[:-1]
+    """Whether the ego, going now, crosses the junction without meeting anyone (conflicts)."""
+    return not conflicts(cfg, plan, snap, path, s_e, v, v0, s_out)
+
+
+def stop_room(cfg: ExpertConfig, speed: float, t_react: float) -> float:
+    """Distance [m] a car at `speed` covers before it stands, reacting t_react [s] from now
+    and then braking at yield_decel."""
+    return speed * (t_react + cfg.junction_yield_reaction) + speed ** 2 / (
+        2 * cfg.junction_yield_decel)
+
+
+def _candidates(cfg: ExpertConfig, snap: Snapshot) -> list:
     ego = snap.ego
     R = cfg.junction_actor_range
-    cand = []
+    out = []
     for a in snap.actors:
         if a.kind not in VEHICLE_KINDS | WALKER_KINDS or a.speed < 0.3:
             continue
@@ -141,22 +164,61 @@ def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e
             continue
         if a.lane is not None and ego.lane is not None and a.lane[:2] == ego.lane[:2]:
             continue  # same lane as the ego: leader or follower, IDM's business
-        cand.append(a)
+        out.append(a)
+    return out
+
+
+def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, v0,
+              s_out) -> list[Conflict]:
+    """The actors the ego would meet crossing the junction now: the ego along its path
+    accelerating at go_acc, each other car along its lane (forecast.follow_lane), each moving
+    walker (pedestrian or bicycle) at constant speed and yaw rate; a conflict is a pair of
+    positions whose 3-circle models come closer than the two circle radii and close_margin
+    within the PET window (two cars side by side in their lanes do not).
+
+    A car (not an emergency vehicle) on its lane yields where, reacting yield_reaction after
+    the ego first comes into its path and braking at yield_decel, it stands yield_margin short
+    of the first point where it would meet the ego's path; a car joining the ego's exit behind
+    it does not (a merge needs a gap), unless it only may turn there (car_paths) and, reacting
+    so, can slow to the ego's speed at yield_decel keeping MERGE_GAP."""
+    dt = 0.25
+    t = np.arange(0.0, cfg.junction_horizon + 1e-9, dt)
+    vv = np.minimum(np.maximum(v, 0.0) + cfg.junction_go_acc * t, max(v0, 1.0))
+    ss = s_e + np.concatenate([[0.0], np.cumsum(0.5 * (vv[1:] + vv[:-1]) * dt)])
+    # A leader on the path heading its way bounds the speed-up: the ego stays its standstill
+    # gap behind it, the leader at constant speed (a car crossing the path is no leader here).
+    acts = actors_near(snap, snap.ego.position, cfg.junction_actor_range)
+    lead = []
+    for gap, vl, i, _ in leaders(cfg, plan, acts, path, s_e, v):
+        f = plan.fwd[plan.index(s_e + EGO_L / 2 + gap)]
+        if np.cos(acts.yaw[i]) * f[0] + np.sin(acts.yaw[i]) * f[1] > np.cos(np.pi / 4):
+            lead.append((gap, vl))
+    if lead:
+        gap, vl = min(lead)
+        cap = s_e + gap - cfg.idm_s0_vehicle + max(vl, 0.0) * t
+        ss = np.maximum(np.minimum(ss, cap), s_e)
+        ss = np.maximum.accumulate(ss)
+        vv = np.gradient(ss, dt)
+    mask = ss <= s_out + 12.0
+    if not mask.any():
+        return []
+    ss, te = ss[mask], t[mask]
+    ep = plan.points(path, ss)
+    eh = headings(plan.points(path, np.append(ss, ss[-1] + 1.0)), 0.0)[:-1]
+    cand = _candidates(cfg, snap)
     if not cand:
-        return True
+        return []
     in_box = ss <= s_out + 1.0
     k_x = int(np.argmax(~in_box)) if (~in_box).any() else len(ss) - 1
     t_x, v_x = te[k_x], vv[:len(ss)][k_x]
     i_x = plan.index(s_out + 6.0)
     p_x, f_x = path[i_x], plan.fwd[i_x]
     exit_lane = snap.road.closest_lane(p_x, float(np.arctan2(f_x[1], f_x[0])))
-    for a in cand:
-        if a.kind in WALKER_KINDS:
-            p, _ = ctrv(a.position, a.heading, a.speed, a.yaw_rate, t)
-            op, lanes = p[0], []
-        else:
-            op, lanes = follow_lane(snap, a, t)  # Shape: (T, 2)
-        if exit_lane[:2] in {tuple(li)[:2] for li in lanes if li is not None}:
+    def meet(a, op, lanes, maybe=False):
+        """The conflict with actor a driving along op (T, 2) on lanes (maybe: a path it may
+        take, not its likeliest), or None."""
+        on_lane = a.kind == "vehicle" and len(lanes) > 0
+        if exit_lane[:2] in {li[:2] for li in lanes}:
             # Same exit as the ego: a merge. The other, behind the ego's exit point when
             # the ego gets there, must keep a time gap, and match the ego's speed braking at
             # most follower_brake before it comes within MERGE_GAP of the ego's rear.
@@ -165,62 +227,266 @@ def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e
             vf = a.speed
             if d > -3.0:
                 gap = d - (EGO_L + a.length) / 2
-                if gap < vf * cfg.lane_change_follower_time_gap + MERGE_GAP:
-                    return False
                 closing = max(vf - v_x, 0.0)
-                if closing ** 2 / (2 * max(gap - MERGE_GAP, 0.1)) > cfg.lane_change_follower_brake:
-                    return False
-                continue
+                if gap >= vf * cfg.lane_change_follower_time_gap + MERGE_GAP and \
+                        closing ** 2 / (2 * max(gap - MERGE_GAP, 0.1)) <= \
+                        cfg.lane_change_follower_brake:
+                    return None
+                # Merging in front of a car that joins the exit is not claimed: it is a gap or
+                # nothing. A car that may still turn into the exit (not its likeliest path) has
+                # to slow for the turn: it yields where, reacting late, it can slow to the
+                # ego's speed at yield_decel keeping MERGE_GAP.
+                room = gap - MERGE_GAP - closing * cfg.junction_yield_reaction
+                slack = room - closing ** 2 / (2 * cfg.junction_yield_decel)
+                return Conflict(a, True, maybe and on_lane and slack >= 0.0, lanes, slack,
+                                t_x + cfg.junction_yield_reaction)
         # A walker crosses the box's edges: the ego meets it until its rear has left the box.
         box = in_box if a.kind in VEHICLE_KINDS else ss <= s_out + EGO_L / 2 + 1.0
         if not box.any():
-            continue
+            return None
         d = circle_gap(ep[box], eh[box], op, headings(op, a.heading), a.length)  # (Te, T)
         r_a = cfg.junction_radius if a.kind in VEHICLE_KINDS else body_radius(a.length, a.width)
         close = d < cfg.junction_radius + r_a + cfg.junction_close_margin
         if not close.any():
-            continue
+            return None
         ie, io = np.nonzero(close)
         dtm = t[io] - te[box][ie]  # > 0: the other gets there after the ego
         if a.kind in VEHICLE_KINDS:
             before, after = cfg.junction_pet_before, cfg.junction_pet_after
         else:
             before, after = cfg.junction_walker_pet_before, cfg.junction_walker_pet_after
-        if np.any((dtm > -before) & (dtm < after)):
-            return False
-    return True
+        if not np.any((dtm > -before) & (dtm < after)):
+            return None
+        if not on_lane:
+            return Conflict(a, False, False, lanes, -np.inf)
+        # It yields where, reacting yield_reaction after the ego first comes near its path and
+        # then braking at yield_decel, it meets the ego nowhere in the PET window.
+        t_enter = float(te[box][ie.min()])
+        ob = braked(op, a.speed, t, t_enter + cfg.junction_yield_reaction, cfg.junction_yield_decel)
+        db = circle_gap(ep[box], eh[box], ob, headings(ob, a.heading), a.length)
+        near = (t[None, :] - te[box][:, None] > -before) & (t[None, :] - te[box][:, None] < after)
+        slack = float(np.min(np.where(near, db, np.inf))) - (
+            cfg.junction_radius + r_a + cfg.junction_close_margin + cfg.junction_yield_margin)
+        return Conflict(a, False, slack >= 0.0, lanes, slack,
+                        t_enter + cfg.junction_yield_reaction)
+
+    out = []
+    for a in cand:
+        if a.kind in WALKER_KINDS:
+            p, _ = ctrv(a.position, a.heading, a.speed, a.yaw_rate, t)
+            c = meet(a, p[0], ())
+            if c is not None:
+                out.append(c)
+            continue
+        # A car on its approach may take any connector: it meets the ego if it does on one of
+        # them, and yields only if it does on all those.
+        found = [c for k, (op, lanes) in enumerate(car_paths(snap, a, t))
+                 if (c := meet(a, op, lanes, k > 0)) is not None]
+        if found:
+            out.append(Conflict(a, all(c.merge for c in found), all(c.yields for c in found),
+                                tuple(dict.fromkeys(li for c in found for li in c.lanes)),
+                                min(c.slack for c in found), min(c.t_brake for c in found)))
+    return out
+
+
+def car_paths(snap: Snapshot, a: ActorState, t: np.ndarray) -> list[tuple[np.ndarray, tuple]]:
+    """Where a car may drive at its present speed: along its lane and the likeliest successors
+    (forecast.follow_lane) and, on a lane that ends in a junction, along each other connector
+    it may take (braking at TURN_DECEL from now, it can take its arc at TURN_LAT_ACC) and the
+    lane that follows it. Returns (positions (T, 2), lanes) per path."""
+    op, lanes = follow_lane(snap, a, t)
+    lanes = tuple(tuple(li) for li in lanes if li is not None)
+    out = [(op, lanes)]
+    if len(lanes) < 2 or a.speed < 0.05:
+        return out
+    road = snap.road
+    first = road.lane(lanes[0])
+    s0, _ = first.local_coordinates(a.position)
+    d_conn = max(first.length - s0 - a.length / 2, 0.0)
+    for conn in first.successors:
+        conn = tuple(conn)
+        if conn == lanes[1] or road.lane(conn).junction < 0 or conn[1] == lanes[0][0]:
+            continue
+        g = road.lane(conn)
+        turn = abs((g.headings[-1] - g.headings[0] + np.pi) % (2 * np.pi) - np.pi)
+        if turn > 0.1 and a.speed ** 2 - 2 * TURN_DECEL * d_conn > TURN_LAT_ACC * g.length / turn:
+            continue  # too fast to take that turn even braking from now
+        seq = [lanes[0], conn]
+        nxt = road.lane(conn).successors
+        if nxt:
+            seq.append(tuple(nxt[0]))
+        pts, cum, off = [first.position(s0, 0.0)[None]], [np.array([0.0])], first.length - s0
+        keep = first.s > s0
+        pts.append(first.points[keep])
+        cum.append(first.s[keep] - s0)
+        for li in seq[1:]:
+            g = road.lane(li)
+            pts.append(g.points[1:])
+            cum.append(off + g.s[1:])
+            off += g.length
+        P, S = np.concatenate(pts), np.concatenate(cum)
+        dist = a.speed * np.asarray(t, dtype=float)
+        out.append((np.stack([np.interp(dist, S, P[:, 0]), np.interp(dist, S, P[:, 1])], 1),
+                    tuple(seq)))
+    return out
+
+
+def braked(op: np.ndarray, speed: float, t: np.ndarray, t_brake: float, decel: float) -> np.ndarray:
+    """Positions (T, 2) along a constant-speed path op (T, 2, at times t) of a car at `speed`
+    that brakes at `decel` from t_brake [s] on, to a stop."""
+    seg = np.linalg.norm(np.diff(op, axis=0), axis=1)
+    S = np.concatenate([[0.0], np.cumsum(seg)])
+    tau = np.clip(t - t_brake, 0.0, speed / decel)
+    dist = speed * np.minimum(t, t_brake) + speed * tau - 0.5 * decel * tau * tau
+    dist = np.minimum(dist, S[-1])
+    keep = np.concatenate([[True], seg > 1e-9])
+    if keep.sum() < 2:
+        return op.copy()
+    return np.stack([np.interp(dist, S[keep], op[keep, 0]),
+                     np.interp(dist, S[keep], op[keep, 1])], 1)
+
+
+def assume_yielding(cfg: ExpertConfig, gates: list, acts, now: float):
+    """The actors (forecast.Actors) as the box forecast should see them while the ego crosses
+    a junction it has claimed: each car on a lane the claim covers that does not brake that
+    hard already is taken to stand where it would, braking at yield_decel from the time the
+    claim counted on (Gate.brake_at, when the ego comes into its path plus the reaction): a
+    constant deceleration from now that stops it in the same distance."""
+    claims = [(g.claimed, g.brake_at) for g in gates if g.state == "go" and g.claimed]
+    if not claims or acts.n == 0:
+        return acts
+    states = list(acts.states)
+    changed = False
+    for i, a in enumerate(states):
+        if a.kind != "vehicle" or a.lane is None or a.speed < 0.3:
+            continue
+        t_b = [max(at - now, 0.0) for lanes, at in claims if tuple(a.lane) in lanes]
+        if not t_b:
+            continue
+        room = a.speed * min(t_b) + a.speed ** 2 / (2 * cfg.junction_yield_decel)
+        b = a.speed ** 2 / (2 * room)
+        if a.accel_along > -b:
+            states[i] = dataclasses.replace(a, ax=-b * np.cos(a.heading),
+                                            ay=-b * np.sin(a.heading))
+            changed = True
+    return dataclasses.replace(acts, states=states) if changed else acts
+
+
+def box_view(cfg: ExpertConfig, gates: list, acts, s_e: float, v: float, now: float):
+    """What the box forecast (forecast.first_overlap) should take of the junctions: the actors
+    with the cars of a claimed crossing yielding (assume_yielding), and the route s [m] where
+    the ego's centre stops, short of the point a gate holds it at, where it can stop there at
+    idm_decel or less (else None): the ego's forecast follows its plan, as PDM's does."""
+    front = s_e + EGO_L / 2
+    stop = None
+    for g in gates:
+        if g.hold is None or g.hold < front - 0.5:
+            continue
+        room = g.hold - front
+        if v * v > 2 * cfg.idm_decel * max(room, 0.1):
+            continue
+        s_c = g.hold - EGO_L / 2
+        stop = s_c if stop is None else min(stop, s_c)
+    return assume_yielding(cfg, gates, acts, now), stop
+
+
+def nose_s(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_from: float,
+           s_to: float) -> float | None:
+    """Route s [m] of the ego's centre up to which it may edge into the junction: its box stays
+    nose_clear clear of the swept body of every moving car crossing its path (the car's lane
+    ahead at its width); None where no car crosses it between s_from and s_to."""
+    t = np.arange(0.0, cfg.junction_horizon + 1e-9, 0.25)
+    ss = np.arange(s_from, s_to + 1e-9, 0.25)
+    if len(ss) < 2:
+        return None
+    ep = plan.points(path, ss)
+    eh = headings(plan.points(path, np.append(ss, ss[-1] + 1.0)), 0.0)[:-1]
+    # A 7 x 3 grid over the ego's box at each s. Shape: (S, 21, 2)
+    u, w = np.meshgrid(np.linspace(-0.5, 0.5, 7) * EGO_L, np.linspace(-0.5, 0.5, 3) * EGO_W,
+                       indexing="ij")
+    u, w = u.ravel(), w.ravel()
+    c, s = np.cos(eh)[:, None], np.sin(eh)[:, None]
+    grid = np.stack([ep[:, 0:1] + u * c - w * s, ep[:, 1:2] + u * s + w * c], -1)
+    best = None
+    for a in _candidates(cfg, snap):
+        if a.kind != "vehicle":
+            continue
+        op, lanes = follow_lane(snap, a, t)
+        if not lanes or np.linalg.norm(op[-1] - op[0]) < 1.0:
+            continue
+        dist = _polyline_distance(grid.reshape(-1, 2), op).reshape(len(ss), -1).min(axis=1)
+        inside = np.nonzero(dist < a.width / 2 + cfg.junction_nose_clear)[0]
+        if not len(inside) or inside[0] == 0:
+            continue
+        s_n = float(ss[inside[0] - 1])
+        best = s_n if best is None else min(best, s_n)
+    return best
+
+
+def _polyline_distance(pts: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Least distance [m] of each point (N, 2) to a polyline (K, 2)."""
+    a, b = line[:-1], line[1:]
+    d = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
+    u = np.clip(np.einsum("nkj,kj->nk", pts[:, None, :] - a[None], d) / L2, 0.0, 1.0)
+    q = a[None] + u[..., None] * d[None]
+    return np.linalg.norm(pts[:, None, :] - q, axis=-1).min(axis=1)
 
 
 def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[Gate],
                 stops_pending, path, s_e, v, v0) -> list[tuple[float, str]]:
     """Stop points (route s of the ego's front [m], cause) of the junctions the ego must yield
-    at now. stops_pending(s_in): a stop sign before s_in not yet served."""
+    at now. stops_pending(s_in): a stop sign before s_in not yet served.
+
+    The ego goes when no one would meet it, or when everyone it would meet yields (conflicts):
+    it claims their lanes (the box forecast then takes their cars to brake for it,
+    assume_yielding). Else it waits short of the first conflict, edging in up to where its box
+    stays nose_clear clear of the cars crossing its path (nose_s)."""
     out = []
     front = s_e + EGO_L / 2
     for g in gates:
-        if g.state == "go" and v < STANDING and s_e < g.s_out:
-            g.state = "wait"  # stopped in the box after all (the box forecast): ask again
+        g.hold = None
+        if g.state == "go" and v > 1.0:
+            g.rolling = True
+        if g.state == "go" and v < STANDING and s_e < g.s_out and (
+                g.rolling or snap.time - g.went_at > GO_PATIENCE):
+            # Stopped in the box after all (the box forecast): ask again.
+            g.state, g.claimed = "wait", frozenset()
+        if s_e > g.s_out:
+            g.claimed = frozenset()
         if s_e > g.s_out or g.state == "go":
             continue
         # Wait with the centre short of the first conflict: in the box (rear past the line on
         # green at a light, the front up to `creep` in elsewhere), short of the other lanes.
         stop_s = g.s_conflict - cfg.junction_wait_back + EGO_L / 2
         stop_s = min(stop_s, g.s_in + (EGO_L + 0.5 if g.signalised else cfg.junction_creep))
-        if front > stop_s + 1.0 and g.state != "wait":
-            continue
         if front < g.s_in - cfg.junction_check_dist:
             continue
         if stops_pending(g.s_in):
             continue
         if g.signalised and not green_for_ego(plan, snap, g.s_in):
             continue  # lights handle it
-        clear = junction_clear(cfg, plan, snap, path, s_e, v, v0, g.s_out)
-        if clear and v > 1.0 and front > g.s_in - 2.0:
-            g.state = "go"
-        if not clear:
-            if front > stop_s + 0.5:
-                if v < STANDING:
-                    out.append((front, "junction_yield"))  # standing in the box: stay for a gap
-                continue  # already past the waiting point and moving: the box forecast guards
-            out.append((stop_s, "junction_yield"))
+        conf = conflicts(cfg, plan, snap, path, s_e, v, v0, g.s_out)
+        if front > g.s_in - 2.0 and all(c.yields for c in conf) and (conf or v > 1.0):
+            g.state, g.rolling, g.went_at = "go", v > 1.0, snap.time
+            g.brake_at = snap.time + min((c.t_brake for c in conf), default=0.0)
+            # The yielding cars' lanes and where they may turn (a turn shows only on the connector).
+            lanes = {li for c in conf for li in c.lanes}
+            g.claimed = frozenset(lanes | {nx for li in lanes
+                                           for nx in snap.road.lane(li).successors})
+            continue
+        if not conf:
+            continue
+        nose = None
+        if all(c.actor.kind in VEHICLE_KINDS and not c.merge for c in conf):
+            nose = nose_s(cfg, plan, snap, path, max(s_e, stop_s - EGO_L / 2), g.s_out)
+        if nose is not None:
+            stop_s = max(stop_s, nose + EGO_L / 2)
+        if front > stop_s + 0.5:
+            if v < STANDING:
+                out.append((front, "junction_yield"))  # standing in the box: stay for a gap
+                g.hold = front
+            continue  # already past the waiting point and moving: the box forecast guards
+        out.append((stop_s, "junction_yield"))
+        g.hold = stop_s
     return out

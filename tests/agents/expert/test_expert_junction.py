@@ -153,7 +153,7 @@ def test_standing_in_the_box_the_gate_asks_again(cfg):
     """A committed ego stopped in the box (by the box forecast) waits there while the crossing
     is not clear, and goes once it is."""
     snap, plan, gate = _setup(cfg)
-    gate.state = "go"
+    gate.state, gate.rolling = "go", True  # it went and has moved since
     s_e = 0.5 * (gate.s_in + gate.s_out) - 4.0
     s_cross = s_e + 6.0
     w = _crossing_walker(plan, s_cross, 2.5, 8.0, "bicycle")

@@ -1,0 +1,152 @@
+"""Junction layer: cars that can stop for the ego yield to it, the ego edges in to wait, and the
+box forecast takes the cars of a claimed crossing to brake."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from conftest import snapshot_of
+from test_expert_forecast import actor
+
+from eta_bench.agents.expert import forecast as fc
+from eta_bench.agents.expert import junction as jc
+from eta_bench.agents.expert.config import EGO_L, EGO_W
+from eta_bench.agents.expert.route import RoutePlan
+
+
+def _setup(cfg):
+    """A left turn at a plain four-way crossing, no traffic; the oncoming approach lane."""
+    snap = snapshot_of("VanillaNonSignalizedTurn", {"turn": "left"})
+    snap = dataclasses.replace(snap, actors=())
+    plan = RoutePlan(cfg, snap)
+    (gate,) = jc.junction_gates(cfg, plan, snap)
+    onc = dict(snap.road.junctions[0].approaches)[3]
+    return snap, plan, gate, onc
+
+
+def _oncoming(snap, lane, dist_to_end, speed=8.0, aid=50, ax=0.0):
+    """A car on the oncoming approach, its centre dist_to_end [m] before the box."""
+    ln = snap.road.lane(lane)
+    s = ln.length - dist_to_end
+    p = ln.position(s, 0.0)
+    return actor(*p, heading=ln.heading_at(s), speed=speed, lane=lane, aid=aid, ax=ax)
+
+
+def _with(snap, *cars):
+    return dataclasses.replace(snap, actors=tuple(cars))
+
+
+def _nose(cfg, snap, plan, gate, onc):
+    """The route s of the ego's centre where it waits edged in for the oncoming lane."""
+    near = _with(snap, _oncoming(snap, onc, 8.0))
+    return jc.nose_s(cfg, plan, near, plan.base, gate.s_in - EGO_L / 2, gate.s_out)
+
+
+def test_a_far_car_yields_a_near_one_does_not(cfg):
+    """Standing edged in, the ego would meet an oncoming car 25 m out at 8 m/s: that car can
+    stop comfortably once the ego is in its path, so it yields; 5 m out it cannot."""
+    snap, plan, gate, onc = _setup(cfg)
+    s_e = _nose(cfg, snap, plan, gate, onc)
+    seen = {}
+    for dist in (5.0, 25.0):
+        busy = _with(snap, _oncoming(snap, onc, dist))
+        conf = jc.conflicts(cfg, plan, busy, plan.base, s_e, 0.0, 6.0, gate.s_out)
+        assert len(conf) == 1 and not conf[0].merge
+        seen[dist] = conf[0].yields
+        assert not jc.junction_clear(cfg, plan, busy, plan.base, s_e, 0.0, 6.0, gate.s_out)
+    assert seen == {5.0: False, 25.0: True}
+    # From the box's edge the ego takes longer to get into the car's path: 25 m is too near.
+    busy = _with(snap, _oncoming(snap, onc, 25.0))
+    (c,) = jc.conflicts(cfg, plan, busy, plan.base, gate.s_in - EGO_L / 2, 0.0, 6.0, gate.s_out)
+    assert not c.yields
+
+
+def test_the_gate_claims_a_yielding_car_and_waits_for_one_that_is_not(cfg):
+    snap, plan, gate, onc = _setup(cfg)
+    s_e = _nose(cfg, snap, plan, gate, onc)
+    far = _with(snap, _oncoming(snap, onc, 25.0))
+    assert jc.gate_limits(cfg, plan, far, [gate], lambda s: False, plan.base, s_e, 0.0, 6.0) == []
+    assert gate.state == "go" and onc in gate.claimed
+    # Not moved yet, the claim holds (the ego is about to go); a near car keeps a fresh gate
+    # waiting, holding the ego where it stands.
+    near = _with(snap, _oncoming(snap, onc, 5.0))
+    assert jc.gate_limits(cfg, plan, near, [gate], lambda s: False, plan.base, s_e, 0.0, 6.0) == []
+    fresh = dataclasses.replace(gate, state="wait", claimed=frozenset())
+    out = jc.gate_limits(cfg, plan, near, [fresh], lambda s: False, plan.base, s_e, 0.0, 6.0)
+    assert fresh.state == "wait" and not fresh.claimed and fresh.hold is not None
+    assert [why for _, why in out] == ["junction_yield"]
+
+
+def test_the_waiting_ego_edges_in_clear_of_the_crossing_cars(cfg):
+    """Waiting for an oncoming car that does not yield, the ego's front may go past the static
+    waiting point, up to where its box stays nose_clear clear of that car's swept body."""
+    snap, plan, gate, onc = _setup(cfg)
+    s_e = gate.s_in - EGO_L / 2 + 1.0
+    near = _with(snap, _oncoming(snap, onc, 8.0))
+    static = min(gate.s_conflict - cfg.junction_wait_back + EGO_L / 2,
+                 gate.s_in + cfg.junction_creep)
+    (stop, why), = jc.gate_limits(cfg, plan, near, [gate], lambda s: False, plan.base, s_e, 0.0,
+                                  6.0)
+    assert why == "junction_yield" and stop > static + 0.5
+    # The ego's box at that point (centre stop - L/2) clears the oncoming lane's swept body.
+    ln = snap.road.lane(onc)
+    conn = [li for (k, m), li in snap.road.junctions[0].connectors if k == 3 and m == 1][0]
+    body = np.concatenate([ln.points, snap.road.lane(conn).points])
+
+    def clearance(s_c):
+        k = plan.index(s_c)
+        h = np.arctan2(plan.fwd[k, 1], plan.fwd[k, 0])
+        box = fc.corners(plan.base[k], h, EGO_L, EGO_W)
+        return jc._polyline_distance(box, body).min() - 1.9 / 2
+
+    assert clearance(stop - EGO_L / 2) >= cfg.junction_nose_clear - 0.3
+    assert clearance(stop - EGO_L / 2 + 1.5) < cfg.junction_nose_clear
+
+
+def test_assume_yielding_brakes_the_claimed_lanes_only(cfg):
+    """A claimed car not braking yet is taken to stand where it would braking at yield_decel
+    from the time the claim counted on; other cars, and one braking harder, keep their state."""
+    snap, plan, gate, onc = _setup(cfg)
+    car = _oncoming(snap, onc, 20.0, aid=1)
+    other = _oncoming(snap, dict(snap.road.junctions[0].approaches)[0], 20.0, aid=2)
+    hard = _oncoming(snap, onc, 30.0, aid=3, ax=-6.0)
+    acts = fc.actors_near(_with(snap, car, other, hard), snap.ego.position, 200.0)
+    assert jc.assume_yielding(cfg, [gate], acts, 0.0) is acts  # nothing claimed
+    gate.state, gate.claimed, gate.brake_at = "go", frozenset({onc}), 1.0
+    v, b = car.speed, cfg.junction_yield_decel
+    for now, t_b in ((0.0, 1.0), (0.5, 0.5), (3.0, 0.0)):
+        got = {a.actor_id: a.accel_along for a in jc.assume_yielding(cfg, [gate], acts, now).states}
+        room = v * t_b + v * v / (2 * b)  # where it stands
+        assert abs(got[1] + v * v / (2 * room)) < 1e-9
+        assert got[2] == 0.0 and abs(got[3] + 6.0) < 1e-9
+
+
+def test_box_view_stops_the_ego_forecast_where_the_gate_holds_it(cfg):
+    snap, plan, gate, onc = _setup(cfg)
+    acts = fc.actors_near(snap, snap.ego.position, 200.0)
+    gate.hold = gate.s_in + 2.0
+    s_e = gate.s_in - 6.0
+    _, stop = jc.box_view(cfg, [gate], acts, s_e, 2.0, 0.0)
+    assert stop == gate.hold - EGO_L / 2
+    # Too fast to stop there at idm_decel: the forecast runs on.
+    assert jc.box_view(cfg, [gate], acts, s_e, 8.0, 0.0)[1] is None
+    gate.hold = None
+    assert jc.box_view(cfg, [gate], acts, s_e, 2.0, 0.0)[1] is None
+
+
+def test_a_car_on_its_approach_may_take_every_connector(cfg):
+    """On the oncoming approach a car's turn does not show yet: it is forecast along each
+    connector out of its lane, the likeliest (straight on) first."""
+    snap, plan, gate, onc = _setup(cfg)
+    car = _oncoming(snap, onc, 20.0)
+    t = np.arange(0.0, 8.0 + 1e-9, 0.25)
+    paths = jc.car_paths(snap, car, t)
+    jn = snap.road.junctions[0]
+    conns = {li for (k, m), li in jn.connectors if k == 3}
+    assert len(paths) == len(conns) and {lanes[1] for _, lanes in paths} == conns
+    straight = dict(jn.connectors)[(3, 1)]
+    assert paths[0][1][1] == straight
+    for op, lanes in paths:  # each at the car's speed along its own lanes
+        assert np.allclose(np.linalg.norm(np.diff(op, axis=0), axis=1), 8.0 * 0.25, atol=0.05)
+        end = snap.road.lane(lanes[-1])
+        assert min(abs(end.local_coordinates(op[-1])[1]), 99) < 0.1
