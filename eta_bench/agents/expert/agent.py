@@ -129,7 +129,10 @@ class ExpertAgent(Agent):
         if any(g.state == "go" and g.s_in - cfg.junction_check_dist < s_e < g.s_out
                for g in self.gates):
             go = (cfg.junction_go_acc, v0)
-        t_hit, who = forecast.first_overlap(cfg, plan, acts, ego, path, s_e, v, horizon, go)
+        # The cars of a claimed crossing brake for the ego; a gate's hold stops its forecast.
+        box_acts, stop = junction.box_view(cfg, self.gates, acts, s_e, v, snap.time)
+        t_hit, who = forecast.first_overlap(cfg, plan, box_acts, ego, path, s_e, v, horizon, go,
+                                            stop)
         if t_hit is not None:
             d_hit = max(v, cfg.forecast_plan_min_speed) * t_hit
             need = -v * v / (2 * max(d_hit - 3.0, 0.5)) - 0.5

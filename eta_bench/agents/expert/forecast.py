@@ -174,10 +174,11 @@ def follow_lane(snap: Snapshot, a: ActorState, t: np.ndarray) -> tuple[np.ndarra
     return np.stack([np.interp(dist, S, P[:, 0]), np.interp(dist, S, P[:, 1])], 1), lanes
 
 
-def ego_boxes(cfg: ExpertConfig, plan: RoutePlan, path, s_e, v, horizon, go=None):
+def ego_boxes(cfg: ExpertConfig, plan: RoutePlan, path, s_e, v, horizon, go=None, stop=None):
     """Times (T,) and ego boxes (T, 4, 2) along the planned path at the present speed (at least
     the planning floor), heading along the path, grown above 5 m/s. go: (acceleration [m/s2],
-    speed cap [m/s]) of a crossing the ego has committed to: it speeds up as planned."""
+    speed cap [m/s]) of a crossing the ego has committed to: it speeds up as planned. stop:
+    route s [m] where the ego's centre stops as planned (a junction gate holds it there)."""
     t = np.arange(0.0, horizon + 1e-9, cfg.forecast_dt)
     vp = max(v, cfg.forecast_plan_min_speed)
     if go is None:
@@ -185,6 +186,8 @@ def ego_boxes(cfg: ExpertConfig, plan: RoutePlan, path, s_e, v, horizon, go=None
     else:
         vv = np.minimum(vp + go[0] * t, max(go[1], vp))
         ss = s_e + np.concatenate([[0.0], np.cumsum(0.5 * (vv[1:] + vv[:-1]) * np.diff(t))])
+    if stop is not None:
+        ss = np.minimum(ss, max(stop, s_e))
     ss = np.clip(ss, 0, plan.s[-1])
     pts = plan.points(path, ss)
     # Headings along the planned (shifted) path: a box turning back into its lane turns with it.
@@ -197,14 +200,14 @@ def ego_boxes(cfg: ExpertConfig, plan: RoutePlan, path, s_e, v, horizon, go=None
 
 
 def first_overlap(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, ego, path, s_e, v,
-                  horizon, go=None) -> tuple[float | None, str | None]:
+                  horizon, go=None, stop=None) -> tuple[float | None, str | None]:
     """First time [s] an ego box along the path overlaps an actor's box forecast at constant
     speed and yaw rate (pedestrians at least ped_min_size square, walking ones at least at
-    ped_min_speed; a vehicle braking harder than brake_min brakes on at that rate). go: see
-    ego_boxes."""
+    ped_min_speed; a vehicle braking harder than brake_min brakes on at that rate). go, stop:
+    see ego_boxes."""
     if acts.n == 0:
         return None, None
-    t, eb = ego_boxes(cfg, plan, path, s_e, v, horizon, go)
+    t, eb = ego_boxes(cfg, plan, path, s_e, v, horizon, go, stop)
     egof = np.array([np.cos(ego.heading), np.sin(ego.heading)])
     rel = acts.pos - ego.position
     # Actors behind the ego's rear are not the ego's to avoid.

@@ -16,6 +16,7 @@ from eta_bench.sim.snapshot import ActorState, Snapshot
 MERGE_GAP = 2.0  # [m] bumper gap a merge leaves the new follower at least
 STANDING = 0.3  # [m/s]
 TURN_DECEL, TURN_LAT_ACC = 3.0, 4.0  # [m/s2] a car turns only where it can slow to take the arc
+LIGHT_STOP_DECEL = 6.0  # [m/s2] a car that can stop for its red light this hard or softer stops
 GO_PATIENCE = 1.5  # [s] a committed ego still standing this long after it went asks again
 
 
@@ -224,7 +225,8 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
             # most follower_brake before it comes within MERGE_GAP of the ego's rear.
             k = min(int(round(t_x / dt)), len(t) - 1)
             d = float(np.dot(p_x - op[k], f_x))
-            vf = a.speed
+            k1 = min(k + 1, len(t) - 1)  # its speed then, along op (it may brake for a light)
+            vf = a.speed if k1 == k else float(np.linalg.norm(op[k1] - op[k])) / dt
             if d > -3.0:
                 gap = d - (EGO_L + a.length) / 2
                 closing = max(vf - v_x, 0.0)
@@ -280,13 +282,39 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
             continue
         # A car on its approach may take any connector: it meets the ego if it does on one of
         # them, and yields only if it does on all those.
-        found = [c for k, (op, lanes) in enumerate(car_paths(snap, a, t))
-                 if (c := meet(a, op, lanes, k > 0)) is not None]
+        d_line = light_stop(snap, a)
+        found = []
+        for k, (op, lanes) in enumerate(car_paths(snap, a, t)):
+            if d_line is not None:  # it stops at its red light's line
+                op = braked(op, a.speed, t, 0.0, a.speed ** 2 / (2 * max(d_line, 0.1)))
+            if (c := meet(a, op, lanes, k > 0)) is not None:
+                found.append(c)
         if found:
             out.append(Conflict(a, all(c.merge for c in found), all(c.yields for c in found),
                                 tuple(dict.fromkeys(li for c in found for li in c.lanes)),
                                 min(c.slack for c in found), min(c.t_brake for c in found)))
     return out
+
+
+def light_stop(snap: Snapshot, a: ActorState) -> float | None:
+    """Distance [m] a car on its lane has to the stop line of a red (or yellow) light it can stop
+    for braking at LIGHT_STOP_DECEL or less, where its front has not passed the line; else None.
+    Traffic stops there as drivers do (on yellow, where the stop is comfortable)."""
+    if a.kind != "vehicle" or a.lane is None:
+        return None
+    lane = snap.road.lane(a.lane)
+    front = lane.local_coordinates(a.position)[0] + a.length / 2
+    for tl in snap.lights:
+        if tl.state == "green":
+            continue
+        for li, line in tl.lanes:
+            gap = line - front
+            if tuple(li) != tuple(a.lane) or gap < -0.5:
+                continue
+            decel = a.speed ** 2 / (2 * max(gap, 0.1))
+            if decel <= (3.0 if tl.state == "yellow" else LIGHT_STOP_DECEL):
+                return max(gap, 0.0)
+    return None
 
 
 def car_paths(snap: Snapshot, a: ActorState, t: np.ndarray) -> list[tuple[np.ndarray, tuple]]:

@@ -11,6 +11,8 @@ from eta_bench.sim.snapshot import Snapshot
 
 STOP_STANDING = 0.1  # [m/s] below this the ego counts as standing at a stop sign
 STOP_HOLD = 1.3  # [s] standing this long at the line serves a stop sign (Bench2Drive: 1.25 s)
+REAR_MARGIN = 0.3  # [m] an ego stopping for a light its front has passed keeps its rear this short of the line
+REAR_DECEL = 4.5  # [m/s2] hardest braking to keep the rear short of a red light's line
 CROSS_MARGIN = 0.5  # [s] a crossing walker off the path this long before the ego arrives does not lead
 
 
@@ -94,13 +96,17 @@ class SignMemory:
 
     def light_limits(self, cfg, plan: RoutePlan, snap: Snapshot, front, v, v0, dt) -> list:
         """(IDM acceleration, cause) to each red or yellow light's stop line ahead. On yellow
-        the ego goes on where it cannot stop comfortably (more than 3 m/s2)."""
+        the ego goes on where it cannot stop comfortably (more than 3 m/s2). A light is passed
+        when the ego's rear has crossed its line (Bench2Drive's red-light test): an ego whose
+        front is past the line, as when it waits in the junction on green, stops on red with
+        its rear short of the line where it can at yield_rear_decel, and goes on where not."""
         states = {tl.light_id: tl.state for tl in snap.lights}
         out = []
         for lid, s_line in plan.lights:
             st = states[lid]
             gap = s_line - front
-            if st == "green" or gap < -1.0:
+            rear_gap = gap + EGO_L - REAR_MARGIN  # [m] front's room before the rear reaches it
+            if st == "green" or rear_gap < 0.0:
                 self.yellow_go.pop(lid, None)
                 continue
             if st == "yellow":
@@ -108,9 +114,12 @@ class SignMemory:
                     self.yellow_go[lid] = v * v / (2 * max(gap, 0.1)) > 3.0 or gap < 0.5
                 if self.yellow_go[lid]:
                     continue
-            if gap < -0.5:
-                continue
-            out.append((idm(cfg, v, v0, gap, 0.0, cfg.idm_s0_light, cfg.idm_t_line), f"light:{st}"))
+            if gap >= -0.5:
+                out.append((idm(cfg, v, v0, gap, 0.0, cfg.idm_s0_light, cfg.idm_t_line),
+                            f"light:{st}"))
+            elif v * v <= 2 * REAR_DECEL * rear_gap:
+                # Front past the line, rear not: brake to stand with the rear short of it.
+                out.append((-v * v / (2 * max(rear_gap, 0.05)) - 0.5, f"light:{st}"))
         return out
 
     def sign_limits(self, cfg, plan: RoutePlan, front, v, v0, dt) -> list:

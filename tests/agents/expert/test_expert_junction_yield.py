@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 from conftest import snapshot_of
 from test_expert_forecast import actor
 
@@ -132,6 +133,13 @@ def test_box_view_stops_the_ego_forecast_where_the_gate_holds_it(cfg):
     assert jc.box_view(cfg, [gate], acts, s_e, 8.0, 0.0)[1] is None
     gate.hold = None
     assert jc.box_view(cfg, [gate], acts, s_e, 2.0, 0.0)[1] is None
+    # The ego's boxes stand at that point: their centres go no further along the route.
+    t, free = fc.ego_boxes(cfg, plan, plan.base, s_e, 2.0, 6.0)
+    _, held = fc.ego_boxes(cfg, plan, plan.base, s_e, 2.0, 6.0, stop=stop)
+    start = plan.points(plan.base, [s_e])[0]
+    free_d, held_d = (float(np.max(np.linalg.norm(b.mean(-2) - start, axis=-1)))
+                      for b in (free, held))
+    assert held_d <= stop - s_e + 0.05 < free_d  # straight-line reach: at most the arc
 
 
 def test_a_car_on_its_approach_may_take_every_connector(cfg):
@@ -150,3 +158,37 @@ def test_a_car_on_its_approach_may_take_every_connector(cfg):
         assert np.allclose(np.linalg.norm(np.diff(op, axis=0), axis=1), 8.0 * 0.25, atol=0.05)
         end = snap.road.lane(lanes[-1])
         assert min(abs(end.local_coordinates(op[-1])[1]), 99) < 0.1
+
+
+def _lights(snap, state):
+    return dataclasses.replace(snap, lights=tuple(dataclasses.replace(tl, state=state)
+                                                  for tl in snap.lights))
+
+
+def test_a_car_that_can_stop_for_its_red_light_does_not_meet_the_ego(cfg):
+    """At a signalised crossing, an oncoming car 20 m short of its line at 8 m/s stops there
+    on red (1.6 m/s2): the ego turning left meets nobody; on green, or on red too close to stop
+    (3 m at 8 m/s needs over 6 m/s2), it meets it."""
+    snap = snapshot_of("VanillaSignalizedTurnEncounterGreenLight", {"turn": "left"})
+    snap = dataclasses.replace(snap, actors=())
+    plan = RoutePlan(cfg, snap)
+    (gate,) = jc.junction_gates(cfg, plan, snap)
+    onc = dict(snap.road.junctions[0].approaches)[3]
+    (line,) = [s for tl in snap.lights for li, s in tl.lanes if tuple(li) == tuple(onc)]
+    ln = snap.road.lane(onc)
+    s_e = gate.s_in - EGO_L / 2
+
+    def car_short_of_line(gap):
+        s = line - gap - 4.6 / 2
+        return actor(*ln.position(s, 0.0), heading=ln.heading_at(s), speed=8.0, lane=onc)
+
+    far, near = car_short_of_line(20.0), car_short_of_line(3.0)
+    assert jc.light_stop(_lights(_with(snap, far), "red"), far) == pytest.approx(20.0, abs=0.05)
+    assert jc.light_stop(_lights(_with(snap, near), "red"), near) is None
+    assert jc.light_stop(_lights(_with(snap, far), "green"), far) is None
+    met = {}
+    for name, car, state in (("red", far, "red"), ("green", far, "green"),
+                             ("red_near", near, "red")):
+        busy = _lights(_with(snap, car), state)
+        met[name] = len(jc.conflicts(cfg, plan, busy, plan.base, s_e, 0.0, 6.0, gate.s_out))
+    assert met == {"red": 0, "green": 1, "red_near": 1}

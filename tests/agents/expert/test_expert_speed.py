@@ -9,6 +9,7 @@ from conftest import snapshot_of
 from test_expert_forecast import actor
 
 from eta_bench.agents.expert import speed
+from eta_bench.agents.expert.config import EGO_L
 from eta_bench.agents.expert.forecast import actors_near, stop_speed
 from eta_bench.agents.expert.route import RoutePlan
 
@@ -95,3 +96,33 @@ def test_a_walker_crossing_ahead_leads_only_while_it_blocks_the_path(cfg):
     assert speed.leaders(cfg, plan, acts, plan.base, 0.0, 8.0) == []  # gone in 0.3 s, ego in 3 s
     assert len(speed.leaders(cfg, plan, acts, plan.base, 25.0, 8.0)) == 1  # the ego is there
     assert len(speed.leaders(cfg, plan, acts, plan.base, 0.0, 0.0)) == 1  # standing: it leads
+
+
+def test_a_red_light_holds_an_ego_whose_front_has_passed_its_line_but_not_its_rear(cfg):
+    """Bench2Drive judges a red light by the ego's rear crossing the line: an ego waiting in
+    the box on green with its rear short of the line stands on red; once its rear is past, or
+    where it cannot stop short at REAR_DECEL, the light no longer holds it."""
+    snap = snapshot_of("VanillaSignalizedTurnEncounterRedLight", {"turn": "right"})
+    plan = RoutePlan(cfg, snap)
+    (lid, s_line), = plan.lights
+    red = dataclasses.replace(snap, lights=tuple(dataclasses.replace(tl, state="red")
+                                                 for tl in snap.lights))
+    green = dataclasses.replace(red, lights=tuple(dataclasses.replace(tl, state="green")
+                                                  for tl in red.lights))
+
+    def limits(s, front, v):
+        return speed.SignMemory().light_limits(cfg, plan, s, front, v, 6.0, 0.05)
+
+    front = s_line + 2.0  # rear 3 m short of the line
+    (a, why), = limits(red, front, 1.0)
+    room = EGO_L - 2.0 - speed.REAR_MARGIN
+    assert why == "light:red" and a <= -1.0 * 1.0 / (2 * room)
+    (a0, _), = limits(red, front, 0.0)
+    assert a0 < 0.0  # standing, it stays
+    assert limits(green, front, 1.0) == []
+    assert limits(red, s_line + EGO_L + 0.1, 1.0) == []  # rear past the line
+    v_fast = np.sqrt(2 * speed.REAR_DECEL * room) + 0.5
+    assert limits(red, front, v_fast) == []  # cannot stop short: it goes on
+    # Short of the line the light holds it as before.
+    (a1, _), = limits(red, s_line - 3.0, 1.0)
+    assert a1 < speed.idm(cfg, 1.0, 6.0, 100.0, 0.0, 1.0, 0.1)
