@@ -110,6 +110,15 @@ def merge_time(cfg: ExpertConfig, dist, v, v_nom):
     return float(t), float(v_m)
 
 
+def _cars_in(snap: Snapshot, acts: Actors, target_lanes):
+    """Each car on target_lanes: (state, its lane's direction at the lane's start (2,), speed)."""
+    for i, a in enumerate(acts.states):
+        if a.kind not in VEHICLE_KINDS or a.lane is None or a.lane not in target_lanes:
+            continue
+        h0 = snap.road.lane(a.lane).heading_at(0.0)
+        yield a, np.array([np.cos(h0), np.sin(h0)]), acts.v[i]
+
+
 def lane_safe(cfg: ExpertConfig, snap: Snapshot, acts: Actors, target_lanes, p_merge, t_m,
               v_m) -> bool:
     """MOBIL-like gap test: the ego at p_merge after t_m [s] at v_m [m/s] in one of
@@ -118,12 +127,7 @@ def lane_safe(cfg: ExpertConfig, snap: Snapshot, acts: Actors, target_lanes, p_m
     in its lane, keeps follower_time_gap plus MERGE_GAP and matches the ego's speed before it
     comes within MERGE_GAP of the ego's rear, braking at most follower_brake."""
     ego = snap.ego.position
-    for i, a in enumerate(acts.states):
-        if a.kind not in VEHICLE_KINDS or a.lane is None or a.lane not in target_lanes:
-            continue
-        h0 = snap.road.lane(a.lane).heading_at(0.0)
-        f = np.array([np.cos(h0), np.sin(h0)])
-        vv = acts.v[i]
+    for a, f, vv in _cars_in(snap, acts, target_lanes):
         x_v = float(np.dot(a.position, f)) + vv * t_m
         x_e = float(np.dot(p_merge, f))
         if x_v >= x_e and float(np.dot(a.position - ego, f)) < EGO_L:
@@ -158,12 +162,7 @@ def lean_safe(cfg: ExpertConfig, snap: Snapshot, acts: Actors, plan: RoutePlan, 
         # Part of the way there already: only the rest of the way to the reach is to come.
         lat = abs(snap.road.lane(snap.ego.lane).local_coordinates(ego)[1])
         t_l *= float(np.clip(1.0 - lat / LEAN_REACH, 0.0, 1.0))
-    for i, a in enumerate(acts.states):
-        if a.kind not in VEHICLE_KINDS or a.lane is None or a.lane not in target_lanes:
-            continue
-        h0 = snap.road.lane(a.lane).heading_at(0.0)
-        f = np.array([np.cos(h0), np.sin(h0)])
-        vv = acts.v[i]
+    for a, f, vv in _cars_in(snap, acts, target_lanes):
         reach = (a.length + EGO_L) / 2 + LEAN_BESIDE
         d0 = float(np.dot(a.position - ego, f))  # > 0: ahead of the ego
         d1 = d0 + (vv - v) * t_l

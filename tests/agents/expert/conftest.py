@@ -26,6 +26,27 @@ def snapshot_of(type_name: str, params: dict | None = None, seed: int = 1, ticks
     return env.observation((), privileged=True).snapshot
 
 
+def drive_route(route_id: str, each=None):
+    """Drive a bench2drive220 route with the expert to its end, as the runner seeds it;
+    each(env, agent) after every act(). Returns the env."""
+    from eta_bench.agents.expert import ExpertAgent
+    from eta_bench.runner import env_seed
+    from eta_bench.scenarios.gym import make_env as make_route_env
+    from eta_bench.scenarios.suites import load_suite
+
+    route = next(r for r in load_suite("bench2drive220").routes if r.route_id == route_id)
+    env = make_route_env(route)
+    env.reset(seed=env_seed(route, 0))
+    agent = ExpertAgent()
+    agent.reset(route)
+    while env.termination is None:
+        a = agent.act(env.observation((), privileged=True))
+        if each is not None:
+            each(env, agent)
+        env.tick(a)
+    return env
+
+
 @pytest.fixture(scope="module")
 def cfg() -> ExpertConfig:
     return ExpertConfig.load()

@@ -6,17 +6,13 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import snapshot_of
+from conftest import drive_route, snapshot_of
 from test_expert_forecast import actor
 
-from eta_bench.agents.expert import ExpertAgent
 from eta_bench.agents.expert import lateral as lt
 from eta_bench.agents.expert.forecast import actors_near
 from eta_bench.agents.expert.route import RoutePlan
 from eta_bench.record import EventKind
-from eta_bench.scenarios.gym import make_env
-from eta_bench.scenarios.suites import load_suite
-from eta_bench.runner import env_seed
 
 
 def _yield_scene(cfg, side_car: bool):
@@ -64,21 +60,6 @@ def test_a_free_side_lane_is_taken_at_once(cfg):
     assert lp.ev_yield and [sh.kind for sh in lp.shifts] == ["emergency"]
 
 
-def _drive_route(route_id: str, each=None):
-    route = next(r for r in load_suite("bench2drive220").routes if r.route_id == route_id)
-    env = make_env(route)
-    env.reset(seed=env_seed(route, 0))
-    agent = ExpertAgent()
-    agent.reset(route)
-    while env.termination is None:
-        obs = env.observation((), True)
-        a = agent.act(obs)
-        if each is not None:
-            each(env, agent)
-        env.tick(a)
-    return env
-
-
 def _incidents(env) -> set:
     return {e.kind for e in env.monitor.events if e.kind != EventKind.MIN_SPEED}
 
@@ -88,7 +69,7 @@ def test_yields_to_the_emergency_vehicle_through_background_traffic():
     # Route 0216: a background car rides beside the ego in the right lane; the ego had gone
     # on in front of the emergency vehicle, the gap test never passing.
     lanes = []
-    env = _drive_route("0216", lambda env, agent: lanes.append(env.world.ego.lane_index[2]))
+    env = drive_route("0216", lambda env, agent: lanes.append(env.world.ego.lane_index[2]))
     assert env.monitor.termination.value == "reached"
     assert not _incidents(env), _incidents(env)
     assert lanes[-1] == 1 and lanes[0] == 0
@@ -99,7 +80,7 @@ def test_walks_up_to_a_waiting_pedestrian_until_it_crosses():
     # Route 0131: the ego stood 6.8 m from a pedestrian waiting at the kerb (its walk starts
     # at 6 m or 2.15 s) until blocked.
     walked = []
-    env = _drive_route("0131", lambda env, agent: walked.extend(
+    env = drive_route("0131", lambda env, agent: walked.extend(
         w.speed for w in env.world.walkers if w.kind == "pedestrian" and w.speed > 0))
     assert env.monitor.termination.value == "reached"
     assert not _incidents(env), _incidents(env)
@@ -116,7 +97,7 @@ def test_the_priority_taking_emergency_vehicle_leaves_at_its_exit():
         lanes.extend(tuple(v.lane_index) for v in env.world.road.vehicles
                      if v.kind == "emergency")
 
-    env = _drive_route("0118", each)
+    env = drive_route("0118", each)
     assert env.monitor.termination.value == "reached"
     assert not _incidents(env), _incidents(env)
     legs = env.world.route.legs

@@ -5,7 +5,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import snapshot_of
+from conftest import drive_route, snapshot_of
 from test_expert_forecast import actor
 
 from eta_bench.agents.expert import lateral as lt
@@ -203,18 +203,8 @@ def test_former_lane_change_collisions_drive_clean(route_id):
     """bench2drive220 routes where the ego leaned into a car beside it while waiting to change
     lane (HighwayExit 0067, MergerIntoSlowTraffic 0089, SequentialLaneChange 0153): they complete
     without a collision now."""
-    from eta_bench.agents.expert import ExpertAgent
     from eta_bench.record import EventKind
-    from eta_bench.runner import env_seed
-    from eta_bench.scenarios.gym import make_env
-    from eta_bench.scenarios.suites import load_suite
 
-    route = next(r for r in load_suite("bench2drive220").routes if r.route_id == route_id)
-    env = make_env(route)
-    env.reset(seed=env_seed(route, 0))
-    agent = ExpertAgent()
-    agent.reset(route)
-    while env.termination is None:
-        env.tick(agent.act(env.observation((), privileged=True)))
+    env = drive_route(route_id)
     assert env.monitor.termination.value == "reached"
     assert not [e for e in env.monitor.events if e.kind == EventKind.COLLISION_VEHICLE]
