@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from eta_bench.agents.expert.config import EGO_L, EGO_W, VEHICLE_KINDS, WALKER_KINDS, ExpertConfig
-from eta_bench.agents.expert.forecast import actors_near, ctrv, follow_lane
+from eta_bench.agents.expert.forecast import actors_near, ctrv, follow_lane, red_line_gap
 from eta_bench.agents.expert.route import RoutePlan
 from eta_bench.agents.expert.speed import leaders
 from eta_bench.sim import roads
@@ -16,7 +16,6 @@ from eta_bench.sim.snapshot import ActorState, Snapshot
 MERGE_GAP = 2.0  # [m] bumper gap a merge leaves the new follower at least
 STANDING = 0.3  # [m/s]
 TURN_DECEL, TURN_LAT_ACC = 3.0, 4.0  # [m/s2] a car turns only where it can slow to take the arc
-LIGHT_STOP_DECEL = 6.0  # [m/s2] a car that can stop for its red light this hard or softer stops
 GO_PATIENCE = 1.5  # [s] a committed ego still standing this long after it went asks again
 
 
@@ -282,13 +281,8 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
             continue
         # A car on its approach may take any connector: it meets the ego if it does on one of
         # them, and yields only if it does on all those.
-        d_line = light_stop(snap, a)
-        found = []
-        for k, (op, lanes) in enumerate(car_paths(snap, a, t)):
-            if d_line is not None:  # it stops at its red light's line
-                op = braked(op, a.speed, t, 0.0, a.speed ** 2 / (2 * max(d_line, 0.1)))
-            if (c := meet(a, op, lanes, k > 0)) is not None:
-                found.append(c)
+        found = [c for k, (op, lanes) in enumerate(car_paths(snap, a, t))
+                 if (c := meet(a, op, lanes, k > 0)) is not None]
         if found:
             out.append(Conflict(a, all(c.merge for c in found), all(c.yields for c in found),
                                 tuple(dict.fromkeys(li for c in found for li in c.lanes)),
@@ -296,32 +290,12 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
     return out
 
 
-def light_stop(snap: Snapshot, a: ActorState) -> float | None:
-    """Distance [m] a car on its lane has to the stop line of a red (or yellow) light it can stop
-    for braking at LIGHT_STOP_DECEL or less, where its front has not passed the line; else None.
-    Traffic stops there as drivers do (on yellow, where the stop is comfortable)."""
-    if a.kind != "vehicle" or a.lane is None:
-        return None
-    lane = snap.road.lane(a.lane)
-    front = lane.local_coordinates(a.position)[0] + a.length / 2
-    for tl in snap.lights:
-        if tl.state == "green":
-            continue
-        for li, line in tl.lanes:
-            gap = line - front
-            if tuple(li) != tuple(a.lane) or gap < -0.5:
-                continue
-            decel = a.speed ** 2 / (2 * max(gap, 0.1))
-            if decel <= (3.0 if tl.state == "yellow" else LIGHT_STOP_DECEL):
-                return max(gap, 0.0)
-    return None
-
-
 def car_paths(snap: Snapshot, a: ActorState, t: np.ndarray) -> list[tuple[np.ndarray, tuple]]:
     """Where a car may drive at its present speed: along its lane and the likeliest successors
     (forecast.follow_lane) and, on a lane that ends in a junction, along each other connector
     it may take (braking at TURN_DECEL from now, it can take its arc at TURN_LAT_ACC) and the
-    lane that follows it. Returns (positions (T, 2), lanes) per path."""
+    lane that follows it; on every path it stops at a red line it is taken to stop at
+    (forecast.red_line_gap). Returns (positions (T, 2), lanes) per path."""
     op, lanes = follow_lane(snap, a, t)
     lanes = tuple(tuple(li) for li in lanes if li is not None)
     out = [(op, lanes)]
@@ -331,6 +305,7 @@ def car_paths(snap: Snapshot, a: ActorState, t: np.ndarray) -> list[tuple[np.nda
     first = road.lane(lanes[0])
     s0, _ = first.local_coordinates(a.position)
     d_conn = max(first.length - s0 - a.length / 2, 0.0)
+    line = red_line_gap(snap, a)
     for conn in first.successors:
         conn = tuple(conn)
         if conn == lanes[1] or road.lane(conn).junction < 0 or conn[1] == lanes[0][0]:
@@ -354,6 +329,8 @@ def car_paths(snap: Snapshot, a: ActorState, t: np.ndarray) -> list[tuple[np.nda
             off += g.length
         P, S = np.concatenate(pts), np.concatenate(cum)
         dist = a.speed * np.asarray(t, dtype=float)
+        if line is not None:
+            dist = np.minimum(dist, max(line, 0.0))
         out.append((np.stack([np.interp(dist, S, P[:, 0]), np.interp(dist, S, P[:, 1])], 1),
                     tuple(seq)))
     return out

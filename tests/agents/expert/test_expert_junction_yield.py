@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import pytest
 from conftest import snapshot_of
 from test_expert_forecast import actor
 
@@ -165,10 +164,11 @@ def _lights(snap, state):
                                                   for tl in snap.lights))
 
 
-def test_a_car_that_can_stop_for_its_red_light_does_not_meet_the_ego(cfg):
-    """At a signalised crossing, an oncoming car 20 m short of its line at 8 m/s stops there
-    on red (1.6 m/s2): the ego turning left meets nobody; on green, or on red too close to stop
-    (3 m at 8 m/s needs over 6 m/s2), it meets it."""
+def test_a_car_that_stops_for_its_red_light_does_so_on_every_connector(cfg):
+    """At a signalised crossing, an oncoming car braking 20 m short of its line at 8 m/s stops
+    there on red (forecast.red_line_gap: 1.6 m/s2), on every connector it may take: the ego
+    turning left meets nobody. On green, or 3 m short (over 10 m/s2 to stop: it runs the red),
+    it meets it."""
     snap = snapshot_of("VanillaSignalizedTurnEncounterGreenLight", {"turn": "left"})
     snap = dataclasses.replace(snap, actors=())
     plan = RoutePlan(cfg, snap)
@@ -177,15 +177,20 @@ def test_a_car_that_can_stop_for_its_red_light_does_not_meet_the_ego(cfg):
     (line,) = [s for tl in snap.lights for li, s in tl.lanes if tuple(li) == tuple(onc)]
     ln = snap.road.lane(onc)
     s_e = gate.s_in - EGO_L / 2
+    t = np.arange(0.0, cfg.junction_horizon + 1e-9, 0.25)
 
     def car_short_of_line(gap):
         s = line - gap - 4.6 / 2
-        return actor(*ln.position(s, 0.0), heading=ln.heading_at(s), speed=8.0, lane=onc)
+        return actor(*ln.position(s, 0.0), heading=ln.heading_at(s), speed=8.0, lane=onc,
+                     brake=True, ax=-1.0)
 
     far, near = car_short_of_line(20.0), car_short_of_line(3.0)
-    assert jc.light_stop(_lights(_with(snap, far), "red"), far) == pytest.approx(20.0, abs=0.05)
-    assert jc.light_stop(_lights(_with(snap, near), "red"), near) is None
-    assert jc.light_stop(_lights(_with(snap, far), "green"), far) is None
+    red = _lights(_with(snap, far), "red")
+    paths = jc.car_paths(red, far, t)
+    assert len(paths) == 3  # straight on, and both turns
+    stop_at = ln.position(line - 4.6 / 2, 0.0)
+    for op, _ in paths:
+        assert np.linalg.norm(op[-1] - stop_at) < 0.05
     met = {}
     for name, car, state in (("red", far, "red"), ("green", far, "green"),
                              ("red_near", near, "red")):
