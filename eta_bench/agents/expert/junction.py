@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from eta_bench.agents.expert.config import EGO_L, EGO_W, VEHICLE_KINDS, WALKER_KINDS, ExpertConfig
-from eta_bench.agents.expert.forecast import actors_near, ctrv, follow_lane, red_line_gap
+from eta_bench.agents.expert.forecast import actors_near, corners, ctrv, follow_lane, red_line_gap
 from eta_bench.agents.expert.route import RoutePlan
 from eta_bench.agents.expert.speed import leaders
 from eta_bench.sim import roads
@@ -16,6 +16,7 @@ from eta_bench.sim.snapshot import ActorState, Snapshot
 MERGE_GAP = 2.0  # [m] bumper gap a merge leaves the new follower at least
 STANDING = 0.3  # [m/s]
 TURN_DECEL, TURN_LAT_ACC = 3.0, 4.0  # [m/s2] a car turns only where it can slow to take the arc
+CROSS_CLEAR = 0.5  # [s] a car crossing the path ahead holds the ego this long after its box left it
 GO_PATIENCE = 1.5  # [s] a committed ego still standing this long after it went asks again
 
 
@@ -185,17 +186,28 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
     t = np.arange(0.0, cfg.junction_horizon + 1e-9, dt)
     vv = np.minimum(np.maximum(v, 0.0) + cfg.junction_go_acc * t, max(v0, 1.0))
     ss = s_e + np.concatenate([[0.0], np.cumsum(0.5 * (vv[1:] + vv[:-1]) * dt)])
-    # A leader on the path heading its way bounds the speed-up: the ego stays its standstill
-    # gap behind it, the leader at constant speed (a car crossing the path is no leader here).
+    # A leader on the path bounds the speed-up: the ego stays its standstill gap behind it, a
+    # leader heading its way at constant speed, one crossing the path until its box has left
+    # the path's band at its speed across it, CROSS_CLEAR later (the speed layer follows it
+    # until then, speed.leaders).
     acts = actors_near(snap, snap.ego.position, cfg.junction_actor_range)
-    lead = []
+    band = EGO_W / 2 + cfg.idm_lateral_margin
+    caps = []
     for gap, vl, i, _ in leaders(cfg, plan, acts, path, s_e, v):
-        f = plan.fwd[plan.index(s_e + EGO_L / 2 + gap)]
-        if np.cos(acts.yaw[i]) * f[0] + np.sin(acts.yaw[i]) * f[1] > np.cos(np.pi / 4):
-            lead.append((gap, vl))
-    if lead:
-        gap, vl = min(lead)
-        cap = s_e + gap - cfg.idm_s0_vehicle + max(vl, 0.0) * t
+        k = plan.index(s_e + EGO_L / 2 + gap)
+        u = np.array([np.cos(acts.yaw[i]), np.sin(acts.yaw[i])])
+        hold = s_e + gap - cfg.idm_s0_vehicle
+        if float(u @ plan.fwd[k]) > np.cos(np.pi / 4):
+            caps.append(hold + max(vl, 0.0) * t)
+            continue
+        cor = corners(acts.pos[i:i + 1], acts.yaw[i:i + 1], acts.len[i:i + 1], acts.wid[i:i + 1])
+        _, lat, _ = plan.project(cor, path, s_e, back=2.0, fwd=cfg.idm_leader_range)
+        v_lat = float(acts.v[i] * (u @ plan.right[k]))
+        room = band - lat[0].min() if v_lat > 0 else lat[0].max() + band
+        t_clear = room / abs(v_lat) + CROSS_CLEAR if abs(v_lat) > 0.3 else np.inf
+        caps.append(np.where(t < t_clear, hold, np.inf))
+    if caps:
+        cap = np.min(caps, axis=0)
         ss = np.maximum(np.minimum(ss, cap), s_e)
         ss = np.maximum.accumulate(ss)
         vv = np.gradient(ss, dt)

@@ -197,3 +197,22 @@ def test_a_car_that_stops_for_its_red_light_does_so_on_every_connector(cfg):
         busy = _lights(_with(snap, car), state)
         met[name] = len(jc.conflicts(cfg, plan, busy, plan.base, s_e, 0.0, 6.0, gate.s_out))
     assert met == {"red": 0, "green": 1, "red_near": 1}
+
+
+def test_a_car_crossing_the_path_ahead_holds_the_ego_until_it_has_crossed(cfg):
+    """An oncoming car 25 m out yields to the ego setting off from where it waits edged in; a
+    slow car crossing the ego's path just ahead (1.5 m/s, the speed layer follows it) holds the
+    ego until it has crossed, and by then that oncoming car can no longer stop for it."""
+    snap, plan, gate, onc = _setup(cfg)
+    s_e = _nose(cfg, snap, plan, gate, onc)
+    car = _oncoming(snap, onc, 25.0)
+    (c,) = jc.conflicts(cfg, plan, _with(snap, car), plan.base, s_e, 0.0, 6.0, gate.s_out)
+    assert c.yields
+    k = plan.index(s_e + EGO_L / 2 + 3.0)
+    h = float(np.arctan2(plan.fwd[k, 1], plan.fwd[k, 0])) + np.pi / 2
+    p = plan.base[k] - 2.0 * np.array([np.cos(h), np.sin(h)])  # 2 m to one side, crossing
+    cross = actor(*p, heading=h, speed=1.5, aid=51)
+    busy = _with(snap, car, cross)
+    found = {x.actor.actor_id: x for x in
+             jc.conflicts(cfg, plan, busy, plan.base, s_e, 0.0, 6.0, gate.s_out)}
+    assert not found[car.actor_id].yields
