@@ -9,7 +9,7 @@ import numpy as np
 from eta_bench.agents.expert.config import EGO_L, EGO_W, VEHICLE_KINDS, WALKER_KINDS, ExpertConfig
 from eta_bench.agents.expert.forecast import actors_near, corners, ctrv, follow_lane, red_line_gap
 from eta_bench.agents.expert.route import RoutePlan
-from eta_bench.agents.expert.speed import leaders
+from eta_bench.agents.expert.speed import leaders, time_to_leave
 from eta_bench.sim import roads
 from eta_bench.sim.snapshot import ActorState, Snapshot
 
@@ -202,10 +202,8 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
             continue
         cor = corners(acts.pos[i:i + 1], acts.yaw[i:i + 1], acts.len[i:i + 1], acts.wid[i:i + 1])
         _, lat, _ = plan.project(cor, path, s_e, back=2.0, fwd=cfg.idm_leader_range)
-        v_lat = float(acts.v[i] * (u @ plan.right[k]))
-        room = band - lat[0].min() if v_lat > 0 else lat[0].max() + band
-        t_clear = room / abs(v_lat) + CROSS_CLEAR if abs(v_lat) > 0.3 else np.inf
-        caps.append(np.where(t < t_clear, hold, np.inf))
+        t_clear = time_to_leave(lat[0], float(acts.v[i] * (u @ plan.right[k])), band, 0.3)
+        caps.append(np.where(t < t_clear + CROSS_CLEAR, hold, np.inf))
     if caps:
         cap = np.min(caps, axis=0)
         ss = np.maximum(np.minimum(ss, cap), s_e)

@@ -53,6 +53,16 @@ def hazard_cap(cfg: ExpertConfig, hazards: list, s_e: float) -> tuple[float, str
     return best
 
 
+def time_to_leave(lat: np.ndarray, v_lat: float, band: float, min_speed: float) -> float:
+    """Time [s] an actor whose box corners lie lat [m] right of the path (4,) takes to leave the
+    band of +-band [m] around it, moving across at v_lat [m/s] (> 0: to the right); inf where it
+    moves across at min_speed or slower."""
+    if abs(v_lat) <= min_speed:
+        return np.inf
+    room = band - lat.min() if v_lat > 0 else lat.max() + band
+    return float(room / abs(v_lat))
+
+
 def leaders(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, path, s_e, v: float = 0.0) -> list:
     """(bumper gap [m], speed along the path [m/s], actor index, static) of actors on the
     planned path ahead (within half a lane of it). A walker crossing the path that, at its
@@ -73,8 +83,7 @@ def leaders(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, path, s_e, v: floa
         gap = float(s_min[i] - (s_e + EGO_L / 2))
         if acts.kind[i] in WALKER_KINDS and v > 0.1:
             v_lat = float(np.dot(vel, plan.right[k]))
-            room = band - lat[i].min() if v_lat > 0 else lat[i].max() + band
-            if abs(v_lat) > 0.5 and room / abs(v_lat) + CROSS_MARGIN < gap / v:
+            if time_to_leave(lat[i], v_lat, band, 0.5) + CROSS_MARGIN < gap / v:
                 continue
         out.append((gap, float(np.dot(vel, plan.fwd[k])), int(i),
                     bool(acts.static[i])))
