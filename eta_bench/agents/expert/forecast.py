@@ -159,7 +159,12 @@ def follow_lane(snap: Snapshot, a: ActorState, t: np.ndarray) -> tuple[np.ndarra
     gap = red_line_gap(snap, a)
     if gap is not None:
         dist = np.minimum(dist, max(gap, 0.0))
-    # The lanes' centre polylines joined from the car's arc length on. Shape: (K, 2)
+    return along_lanes(road, lanes, s0, dist), lanes
+
+
+def along_lanes(road, lanes, s0: float, dist: np.ndarray) -> np.ndarray:
+    """Positions (T, 2) dist [m] (T,) along the lanes' centre polylines joined, from arc length
+    s0 [m] of the first lane on."""
     first = road.lane(lanes[0])
     keep = first.s > s0
     pts = [first.position(s0, 0.0)[None], first.points[keep]]
@@ -170,8 +175,8 @@ def follow_lane(snap: Snapshot, a: ActorState, t: np.ndarray) -> tuple[np.ndarra
         pts.append(g.points[1:])
         cum.append(off + g.s[1:])
         off += g.length
-    P, S = np.concatenate(pts), np.concatenate(cum)
-    return np.stack([np.interp(dist, S, P[:, 0]), np.interp(dist, S, P[:, 1])], 1), lanes
+    P, S = np.concatenate(pts), np.concatenate(cum)  # Shape: (K, 2), (K,)
+    return np.stack([np.interp(dist, S, P[:, 0]), np.interp(dist, S, P[:, 1])], 1)
 
 
 def ego_boxes(cfg: ExpertConfig, plan: RoutePlan, path, s_e, v, horizon, go=None, stop=None):

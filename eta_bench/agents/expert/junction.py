@@ -7,7 +7,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from eta_bench.agents.expert.config import EGO_L, EGO_W, VEHICLE_KINDS, WALKER_KINDS, ExpertConfig
-from eta_bench.agents.expert.forecast import actors_near, corners, ctrv, follow_lane, red_line_gap
+from eta_bench.agents.expert.forecast import (actors_near, along_lanes, corners, ctrv, follow_lane,
+                                             red_line_gap)
 from eta_bench.agents.expert.route import RoutePlan
 from eta_bench.agents.expert.speed import leaders, time_to_leave
 from eta_bench.sim import roads
@@ -328,21 +329,10 @@ def car_paths(snap: Snapshot, a: ActorState, t: np.ndarray) -> list[tuple[np.nda
         nxt = road.lane(conn).successors
         if nxt:
             seq.append(tuple(nxt[0]))
-        pts, cum, off = [first.position(s0, 0.0)[None]], [np.array([0.0])], first.length - s0
-        keep = first.s > s0
-        pts.append(first.points[keep])
-        cum.append(first.s[keep] - s0)
-        for li in seq[1:]:
-            g = road.lane(li)
-            pts.append(g.points[1:])
-            cum.append(off + g.s[1:])
-            off += g.length
-        P, S = np.concatenate(pts), np.concatenate(cum)
         dist = a.speed * np.asarray(t, dtype=float)
         if line is not None:
             dist = np.minimum(dist, max(line, 0.0))
-        out.append((np.stack([np.interp(dist, S, P[:, 0]), np.interp(dist, S, P[:, 1])], 1),
-                    tuple(seq)))
+        out.append((along_lanes(road, seq, s0, dist), tuple(seq)))
     return out
 
 
