@@ -148,13 +148,6 @@ def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e
     return not conflicts(cfg, plan, snap, path, s_e, v, v0, s_out)
 
 
-def stop_room(cfg: ExpertConfig, speed: float, t_react: float) -> float:
-    """Distance [m] a car at `speed` covers before it stands, reacting t_react [s] from now
-    and then braking at yield_decel."""
-    return speed * (t_react + cfg.junction_yield_reaction) + speed ** 2 / (
-        2 * cfg.junction_yield_decel)
-
-
 def _candidates(cfg: ExpertConfig, snap: Snapshot) -> list:
     ego = snap.ego
     R = cfg.junction_actor_range
