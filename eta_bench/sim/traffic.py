@@ -47,6 +47,7 @@ CONNECT_TOL = 1.0  # [m] lane end to lane start for two lanes to be one chain
 YIELD_REACH, YIELD_REACH_RATE = 15.0, 2.5  # [m], [s] a car looks this far along its path
 YIELD_MARGIN = 0.3  # [m] a crossing car's box within the two half widths + this is in the path
 YIELD_DECEL = 6.0  # [m/s2] a car that would need harder braking to stop short goes on
+YIELD_PASS_SPEED = 3.0  # [m/s] above it, a car that cannot stop short of the room goes on too
 YIELD_S0, YIELD_TAU = 2.0, 1.0  # [m], [s] bumper gap and headway kept to a crossing car
 FLOW_TIME_WANTED = 0.0  # [s] a distance-form flow's car behind one of its own flow at speed
 FLOW_SLOW = 2.0  # [m/s] ... up to IDM's headway behind one this much below the flow's speed
@@ -54,17 +55,20 @@ CROSSING = np.radians(45)  # heading difference from which a car is crossing, no
 
 
 def _path_lanes(car) -> list:
-    """The lanes a car will drive, from its current one: its route (traffic; highway-env drops
-    a lane from it at that lane's end) or `path_lanes` (the ego's route lanes), else its
-    current lane alone."""
+    """The lanes a car will drive, from its current one: `path_lanes` (the ego's route lanes;
+    highway-env's own `route` of the ego holds its current lane only) or its route (traffic;
+    highway-env drops a lane from it at that lane's end), else its current lane alone."""
     li = car.lane_index
     if li is None:
         return []
-    for path in (getattr(car, "route", None), getattr(car, "path_lanes", None)):
+    for path in (getattr(car, "path_lanes", None), getattr(car, "route", None)):
         if path and li in path:
             return list(path[path.index(li):])
         if path and path[0][0] == li[1]:
             return [li] + list(path)
+        same_start = [k for k, p in enumerate(path or []) if p[0] == li[0]]
+        if same_start:  # at a junction's entry, highway-env may take another connector for its lane
+            return list(path[same_start[0]:])
     return [li]
 
 
@@ -73,23 +77,49 @@ _GRID_U, _GRID_V = (g.ravel() for g in np.meshgrid(np.linspace(-0.5, 0.5, 7),
                                                     np.linspace(-0.5, 0.5, 3), indexing="ij"))
 
 
-def _box_points(car) -> np.ndarray:
-    """A 7 x 3 grid over a car's box, corners included. Shape: (21, 2)."""
-    c, s = np.cos(car.heading), np.sin(car.heading)
-    u, v = _GRID_U * car.LENGTH, _GRID_V * car.WIDTH
-    x, y = car.position
+def _grid(x: float, y: float, heading: float, length: float, width: float) -> np.ndarray:
+    c, s = np.cos(heading), np.sin(heading)
+    u, v = _GRID_U * length, _GRID_V * width
     return np.stack([x + u * c - v * s, y + u * s + v * c], axis=1)
 
 
-def path_gap(car, other, reach: float) -> float | None:
+def _box_points(car, room: float = 0.0) -> np.ndarray:
+    """A 7 x 3 grid over a car's box, corners included, and with `room` [m] the same grid
+    moved on by room / 3, 2 room / 3 and room along the lanes it will drive (_path_lanes; along
+    its heading off them): where it will be. Shape: (21 or 84, 2)."""
+    pts = [_grid(*car.position, car.heading, car.LENGTH, car.WIDTH)]
+    if room <= 0.0:
+        return pts[0]
+    lanes = _path_lanes(car)
+    net = car.road.network if car.road is not None else None
+    for k in (1, 2, 3):
+        d = k * room / 3
+        pose = None
+        if lanes and net is not None:
+            ln = net.get_lane(lanes[0])
+            s = float(ln.local_coordinates(car.position)[0]) + d
+            for li in lanes:
+                ln = net.get_lane(li)
+                if s <= ln.length or li == lanes[-1]:
+                    pose = (*ln.position(s, 0.0), ln.heading_at(s))
+                    break
+                s -= ln.length
+        if pose is None:
+            pose = (car.position[0] + d * np.cos(car.heading),
+                    car.position[1] + d * np.sin(car.heading), car.heading)
+        pts.append(_grid(*pose, car.LENGTH, car.WIDTH))
+    return np.concatenate(pts)
+
+
+def path_gap(car, other, reach: float, room: float = 0.0) -> float | None:
     """Distance [m] along `car`'s path from its front bumper to the first point of `other`'s
-    box inside its corridor (its path's centre line +- half its width + YIELD_MARGIN), looking
-    `reach` m ahead; None if the box is not in it. Negative: the box is already beside the
-    front bumper."""
+    box (moved on up to `room` m along its path, _box_points) inside its corridor (its
+    path's centre line +- half its width + YIELD_MARGIN), looking `reach` m ahead; None if
+    the box is not in it. Negative: the box is already beside the front bumper."""
     from eta_bench.sim.world import _lane_coords  # world.py imports this module
 
     net = car.road.network
-    pts = _box_points(other)
+    pts = _box_points(other, room)
     half = car.WIDTH / 2 + YIELD_MARGIN
     best, offset = None, 0.0
     for k, li in enumerate(_path_lanes(car)):
@@ -117,11 +147,13 @@ class _Manners(ac.TrafficCar):
     Giving way stands in for Traffic Manager's collision stage, which brakes for a vehicle whose
     box lies in the path ahead: a crossing car (heading 45 degrees or more off) whose box is in
     this car's corridor within YIELD_REACH + YIELD_REACH_RATE x speed, on a path that enters a
-    junction there, is a standing point to stop short of, unless this car cannot stop short of
-    it at YIELD_DECEL (it is at the conflict already: it goes on; a car braking for it
-    already brakes on), or this car's box is in the
-    other's path too and nearer its conflict than the other's (the one further from the conflict
-    waits: two crossing cars never wait for each other)."""
+    junction there, is a standing point to stop short of, with the room that car needs to go
+    on (its box moved on its length and YIELD_S0 along its lanes: a car turning across this
+    car's lane sweeps it upstream of its nose). It goes on instead where it cannot stop short
+    of the box at YIELD_DECEL, or, above YIELD_PASS_SPEED, not short of the room (it is at the
+    conflict already; a car braking for it already brakes on), and where its own box is in the
+    other's path too and nearer its conflict than the other's (the one further from the
+    conflict waits: two crossing cars never wait for each other)."""
 
     connectors: frozenset = frozenset()  # the junction lanes of the world, set at spawn
     _giving_way = None  # the crossing car it brakes for
@@ -175,15 +207,25 @@ class _Manners(ac.TrafficCar):
             gap = path_gap(self, other, reach)
             if gap is None:
                 continue
-            if other is not self._giving_way and v * v > 2.0 * YIELD_DECEL * max(gap, 0.0):
-                continue  # at the conflict already: goes on (once braking, it stops)
+            # It stops short of the room the crossing car needs to go on (its box moved on its
+            # length and YIELD_S0 along its lanes), not of its box: a car turning across its lane sweeps it
+            # upstream of its nose.
+            room = path_gap(self, other, reach + other.LENGTH + YIELD_S0,
+                            room=other.LENGTH + YIELD_S0)
+            stop = gap if room is None else min(gap, room)
+            # At the conflict already it goes on (once braking, it stops): it cannot stop short
+            # of the box, or, moving on at speed, not short of the room (it would stand in it).
+            if other is not self._giving_way and (
+                    v * v > 2.0 * YIELD_DECEL * max(gap, 0.0) or
+                    (v > YIELD_PASS_SPEED and v * v > 2.0 * YIELD_DECEL * max(stop - YIELD_S0, 0.0))):
+                continue
             v_o = max(float(getattr(other, "speed", 0.0)), 0.0)
             g_o = path_gap(other, self, YIELD_REACH + YIELD_REACH_RATE * v_o)
             if g_o is not None and (g_o > gap or (g_o == gap and other.actor_id > self.actor_id)):
                 continue  # this car is nearer their conflict: it goes on, the other waits
             along = float(np.dot(other.velocity, self.direction))
-            if best is None or gap < best[0]:
-                best = (gap, max(along, 0.0), other)
+            if best is None or stop < best[0]:
+                best = (stop, max(along, 0.0), other)
         self._giving_way = None if best is None else best[2]
         if best is None:
             return None

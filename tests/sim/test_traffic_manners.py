@@ -11,7 +11,7 @@ from eta_bench.scenarios.types.urban import _oncoming_car
 from eta_bench.sim import actors as ac
 from eta_bench.sim import roads
 from eta_bench.sim.env import EtaEnv
-from eta_bench.sim.traffic import YIELD_REACH, YIELD_REACH_RATE, FlowCar, path_gap
+from eta_bench.sim.traffic import YIELD_REACH, YIELD_REACH_RATE, YIELD_S0, FlowCar, path_gap
 from eta_bench.sim.world import Leg, RouteSpec, World
 
 L0, L1, BACK = ("a", "b", 0), ("a", "b", 1), ("b", "a", 0)
@@ -96,9 +96,11 @@ def _junction_legs(lay, k: int, m: int, s0: float = 0.0, s_exit: float = 40.0) -
             Leg(jn.exits[m], 0.0, s_exit)]
 
 
-def _crossing_scene(rng, flow_s: float = 20.0, interval=(25.0, 30.0)) -> World:
+def _crossing_scene(rng, flow_s: float = 20.0, interval=(25.0, 30.0), nose_in: bool = False
+                    ) -> World:
     """The ego stands in the box on its left turn (from the east arm to the south), across the
-    lane of a straight flow from the west (10 m/s, cars every 25-30 m from `flow_s` on)."""
+    lane of a straight flow from the west (10 m/s, cars every 25-30 m from `flow_s` on); with
+    nose_in, earlier on its turn, only its front corner 0.3 m inside the flow's corridor."""
     lay = roads.junction(arm_length=80.0, speed_limit=10.0)
     jn = lay.junctions[0]
     w = World(lay, rng)
@@ -108,6 +110,14 @@ def _crossing_scene(rng, flow_s: float = 20.0, interval=(25.0, 30.0)) -> World:
     con = lay.lane(jn.connectors[(0, 1)])
     pts = np.array([con.position(s, 0.0) for s in np.linspace(0.0, con.length, 200)])
     k = int(np.argmin(np.abs(pts[:, 1] - W / 2)))  # where the turn crosses the flow's lane
+    if nose_in:
+        head = np.arctan2(*np.gradient(pts, axis=0)[:, ::-1].T)
+        for k in range(len(pts)):
+            u = np.array([np.cos(head[k]), np.sin(head[k])])
+            n = np.array([-u[1], u[0]])
+            box = [pts[k] + a * 2.5 * u + b * 1.0 * n for a in (-1, 1) for b in (-1, 1)]
+            if min(abs(q[1] - W / 2) for q in box) < 1.0:  # the flow car's half width + 0.3 - 0.3
+                break
     s_ego = (lay.lane(jn.approaches[0]).length - 40.0) + con.length * k / 199
     w.spawn_ego(s=s_ego)
     w.add_flow([jn.approaches[2], jn.connectors[(2, 0)], jn.exits[0]], 10.0,
@@ -134,6 +144,18 @@ def test_flow_cars_give_way_to_the_ego_across_their_path_in_the_box():
     assert np.linalg.norm(w.ego.position - start) < 0.05  # never pushed
 
 
+def test_a_car_giving_way_leaves_the_crossing_car_room_to_go_on():
+    """It stands short of the crossing car's box moved on its length and 2 m along its lanes: a car
+    turning across its lane sweeps it upstream of its nose, and one that stood 2 m short of the
+    box stood in that car's way (the two waited for each other for good)."""
+    env = _env(lambda rng: _crossing_scene(rng, nose_in=True))
+    w = env.world
+    _run(env, 20.0)
+    first = min(w.flows[0].cars, key=lambda c: -c.position[0])
+    assert first.speed < 0.1 and path_gap(first, w.ego, 100.0) is not None
+    assert path_gap(first, w.ego, 100.0, room=w.ego.LENGTH + YIELD_S0) > 1.0
+
+
 def test_a_flow_car_that_cannot_stop_short_goes_on():
     env = _env(_crossing_scene)
     w = env.world
@@ -151,6 +173,30 @@ def test_a_flow_car_that_cannot_stop_short_goes_on():
             car.position = car.position + car.direction * 0.05
         assert g == pytest.approx(gap, abs=0.1)
         assert (car._give_way() is not None) is yields
+
+
+def test_a_fast_car_that_cannot_stop_short_of_the_room_goes_on():
+    """Where it could stop short of the crossing car's box but not of the room it needs, a car
+    at speed goes on (it would stand in that car's way); a slow one gives way still."""
+    env = _env(lambda rng: _crossing_scene(rng, nose_in=True))
+    w = env.world
+    _run(env, DT)
+    car = w.flows[0].cars[0]
+    start = car.lane.position(0.0, 0.0)
+    seen = {}
+    for speed in (10.0, 2.0):
+        car.position, car.speed, car._giving_way = start.copy(), speed, None
+        for _ in range(4000):
+            car.on_state_update()
+            g = path_gap(car, w.ego, 100.0)
+            room = path_gap(car, w.ego, 100.0, room=w.ego.LENGTH + YIELD_S0)
+            if g is not None and g <= 10.0:
+                break
+            car.position = car.position + car.direction * 0.05
+        # 10 m/s stops in 8.3 m at 6 m/s2: short of the box, not of the room.
+        assert speed ** 2 / 12.0 < g and room - YIELD_S0 < speed ** 2 / 12.0 or speed < 3.0
+        seen[speed] = car._give_way() is not None
+    assert seen == {10.0: False, 2.0: True}
 
 
 def test_of_two_crossing_cars_each_in_the_others_path_exactly_one_waits():

@@ -213,6 +213,11 @@ def first_overlap(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, ego, path, s
     if acts.n == 0:
         return None, None
     t, eb = ego_boxes(cfg, plan, path, s_e, v, horizon, go, stop)
+    if stop is not None and stop <= s_e:
+        # Held where it stands: its own box, not its path's (standing mid-turn, its heading
+        # lags the path's).
+        eb = np.repeat(corners(ego.position[None], np.array([ego.heading]), np.array([EGO_L]),
+                               np.array([EGO_W])), len(t), axis=0)
     egof = np.array([np.cos(ego.heading), np.sin(ego.heading)])
     rel = acts.pos - ego.position
     # Actors behind the ego's rear are not the ego's to avoid.

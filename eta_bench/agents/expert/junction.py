@@ -18,6 +18,8 @@ MERGE_GAP = 2.0  # [m] bumper gap a merge leaves the new follower at least
 STANDING = 0.3  # [m/s]
 TURN_DECEL, TURN_LAT_ACC = 3.0, 4.0  # [m/s2] a car turns only where it can slow to take the arc
 CROSS_CLEAR = 0.5  # [s] a car crossing the path ahead holds the ego this long after its box left it
+NOSE_STEP = 1.0  # [m] an ego edging in by its own box keeps its stop point at most this far on
+EDGE_RATE = 1.5  # [m per m] how fast the corner of a turning box nears a lane it crosses, at most
 GO_PATIENCE = 1.5  # [s] a committed ego still standing this long after it went asks again
 
 
@@ -41,6 +43,7 @@ class Gate:
     rolling: bool = False  # it has moved since it went
     went_at: float = 0.0  # [s] snapshot time it went
     brake_at: float = 0.0  # [s] snapshot time from which the claimed cars brake for the ego
+    edging: bool = False  # it edges in by its own box (own_clearance): the box forecast stands
 
 
 def junction_gates(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot) -> list[Gate]:
@@ -378,6 +381,9 @@ def box_view(cfg: ExpertConfig, gates: list, acts, s_e: float, v: float, now: fl
     front = s_e + EGO_L / 2
     stop = None
     for g in gates:
+        if g.edging:
+            stop = s_e  # the gate guards its edging in: the forecast stands where it is
+            continue
         if g.hold is None or g.hold < front - 0.5:
             continue
         room = g.hold - front
@@ -386,6 +392,34 @@ def box_view(cfg: ExpertConfig, gates: list, acts, s_e: float, v: float, now: fl
         s_c = g.hold - EGO_L / 2
         stop = s_c if stop is None else min(stop, s_c)
     return assume_yielding(cfg, gates, acts, now), stop
+
+
+def own_clearance(cfg: ExpertConfig, snap: Snapshot) -> float:
+    """Least distance [m] of the ego's box, as it stands, to the swept body of a moving car
+    crossing its path (the car's lane ahead at its width, from its rear on); inf where none."""
+    t = np.arange(0.0, cfg.junction_horizon + 1e-9, 0.25)
+    e = snap.ego
+    grid = corners_grid(e.position, e.heading)
+    best = np.inf
+    for a in _candidates(cfg, snap):
+        if a.kind != "vehicle":
+            continue
+        op, lanes = follow_lane(snap, a, t)
+        if not lanes or np.linalg.norm(op[-1] - op[0]) < 1.0:
+            continue
+        rear = a.position - 0.5 * a.length * np.array([np.cos(a.heading), np.sin(a.heading)])
+        d = _polyline_distance(grid, np.vstack([rear[None], op])).min() - a.width / 2
+        best = min(best, float(d))
+    return best
+
+
+def corners_grid(p, h: float) -> np.ndarray:
+    """A 7 x 3 grid over the ego's box at position p, heading h. Shape: (21, 2)."""
+    u, w = np.meshgrid(np.linspace(-0.5, 0.5, 7) * EGO_L, np.linspace(-0.5, 0.5, 3) * EGO_W,
+                       indexing="ij")
+    u, w = u.ravel(), w.ravel()
+    c, s = np.cos(h), np.sin(h)
+    return np.stack([p[0] + u * c - w * s, p[1] + u * s + w * c], -1)
 
 
 def nose_s(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_from: float,
@@ -443,7 +477,7 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
     out = []
     front = s_e + EGO_L / 2
     for g in gates:
-        g.hold = None
+        g.hold, g.edging = None, False
         if g.state == "go" and v > 1.0:
             g.rolling = True
         if g.state == "go" and v < STANDING and s_e < g.s_out and (
@@ -476,10 +510,21 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
         if not conf:
             continue
         nose = None
-        if all(c.actor.kind in VEHICLE_KINDS and not c.merge for c in conf):
+        edging = all(c.actor.kind in VEHICLE_KINDS and not c.merge for c in conf)
+        if edging:
             nose = nose_s(cfg, plan, snap, path, max(s_e, stop_s - EGO_L / 2), g.s_out)
         if nose is not None:
             stop_s = max(stop_s, nose + EGO_L / 2)
+        # Standing mid-turn, the ego's heading lags its path's, so its own box is further from
+        # the crossing cars' swept bodies than its path's at the same s: past the nose point it
+        # edges on while its own box is still nose_clear clear of them (each tick anew).
+        # Its stop point stays ahead by the clearance left, over EDGE_RATE (the box's corner
+        # nears a lane it crosses up to that fast per metre on, turning).
+        if edging and front >= stop_s - 1.0:
+            room = own_clearance(cfg, snap) - cfg.junction_nose_clear
+            if 0.05 < room < np.inf:
+                stop_s = max(stop_s, front + cfg.idm_s0_gate + min(room / EDGE_RATE, NOSE_STEP))
+                g.edging = True
         if front > stop_s + 0.5:
             if v < STANDING:
                 out.append((front, "junction_yield"))  # standing in the box: stay for a gap

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 from conftest import snapshot_of
 from test_expert_forecast import actor
 
@@ -101,6 +102,43 @@ def test_the_waiting_ego_edges_in_clear_of_the_crossing_cars(cfg):
 
     assert clearance(stop - EGO_L / 2) >= cfg.junction_nose_clear - 0.3
     assert clearance(stop - EGO_L / 2 + 1.5) < cfg.junction_nose_clear
+
+
+def test_standing_with_its_heading_behind_its_path_the_ego_edges_on_by_its_own_box(cfg):
+    """Standing mid-turn, the ego's heading lags its path's, so its own box is further from the
+    crossing cars' swept body than the path's box at the same s: it edges on (the box forecast
+    standing with its own box) while its own box is more than
+    nose_clear clear of that body, its stop point ahead by the clearance left, not once it is
+    nearer."""
+    snap, plan, gate, onc = _setup(cfg)
+    near = _with(snap, _oncoming(snap, onc, 8.0))
+    s_e = _nose(cfg, snap, plan, gate, onc) + 0.75  # the path's box within nose_clear there
+    k, k_lag = plan.index(s_e), plan.index(s_e - 4.0)
+
+    def standing(k_heading):
+        ego = dataclasses.replace(near.ego, x=float(plan.base[k, 0]), y=float(plan.base[k, 1]),
+                                  heading=float(np.arctan2(plan.fwd[k_heading, 1],
+                                                           plan.fwd[k_heading, 0])),
+                                  vx=0.0, vy=0.0, speed=0.0)
+        return dataclasses.replace(near, ego=ego)
+
+    front = s_e + EGO_L / 2
+    stops = {}
+    for name, kh in (("along", k), ("lagging", k_lag)):
+        g = dataclasses.replace(gate, state="wait", claimed=frozenset())
+        view = standing(kh)
+        clear = jc.own_clearance(cfg, view)
+        (stop, why), = jc.gate_limits(cfg, plan, view, [g], lambda s: False, plan.base, s_e, 0.0,
+                                      6.0)
+        acts = fc.actors_near(view, view.ego.position, 60.0)
+        stops[name] = (stop, g.edging, clear, jc.box_view(cfg, [g], acts, s_e, 0.0, 0.0)[1])
+    stop, edging, clear, view_stop = stops["along"]
+    assert clear < cfg.junction_nose_clear and not edging and stop < front + 0.5
+    stop, edging, clear, view_stop = stops["lagging"]
+    assert clear > cfg.junction_nose_clear + 0.05 and edging
+    room = (clear - cfg.junction_nose_clear) / jc.EDGE_RATE
+    assert stop == pytest.approx(front + cfg.idm_s0_gate + min(room, jc.NOSE_STEP))
+    assert view_stop == s_e
 
 
 def test_assume_yielding_brakes_the_claimed_lanes_only(cfg):
