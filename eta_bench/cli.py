@@ -58,6 +58,19 @@ def cmd_scenarios(a) -> int:
         path = preview(a.preview, a.out, seconds=a.seconds)
         print(path)
         return 0
+    if a.fresh is not None:
+        from pathlib import Path
+
+        from eta_bench.scenarios.suites import fresh_suite, write_suite
+
+        if not a.out or not a.out.endswith(".toml"):
+            raise UsageError("--fresh needs --out FILE.toml")
+        routes = fresh_suite(a.fresh, a.seed)
+        name = f"fresh{a.fresh}_seed{a.seed}"
+        write_suite(Path(a.out), name, f"{a.fresh} routes per type drawn anew (seed {a.seed}): "
+                    "not a baseline", routes)
+        print(f"{name}: {len(routes)} routes -> {a.out}")
+        return 0
     if a.suite:
         suite = load_suite(a.suite)
         rows = [{"route_id": r.route_id, "type": r.type, "abilities": list(registry.get(r.type).abilities),
@@ -312,8 +325,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--suite", help="suite name (scenarios/<name>.toml) or path")
     s.add_argument("--json", action="store_true", help="machine-readable output")
     s.add_argument("--preview", metavar="TYPE", help="picture of a route of this type's first frames")
-    s.add_argument("--out", help="PNG file for --preview")
+    s.add_argument("--out", help="PNG file for --preview, suite file for --fresh")
     s.add_argument("--seconds", type=float, default=3.0, help="span of the preview [s]")
+    s.add_argument("--fresh", type=int, metavar="PER_TYPE",
+                   help="write a suite of PER_TYPE new routes per type to --out (route seeds "
+                        "disjoint from the committed suites)")
+    s.add_argument("--seed", type=int, default=0, help="draw of --fresh [default 0]")
     s.set_defaults(fn=cmd_scenarios)
 
     r = sub.add_parser("run", help="run an agent on a suite")

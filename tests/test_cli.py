@@ -40,6 +40,18 @@ def test_scenarios_lists_types_and_suites_as_json():
     assert res.returncode == 0 and {"route_id", "type"} <= set(routes[0]) and len(routes) >= 3
 
 
+def test_fresh_suite_is_written_and_loads(tmp_path):
+    out = tmp_path / "fresh.toml"
+    res = cli("scenarios", "--fresh", 2, "--seed", 5, "--out", out)
+    assert res.returncode == 0, res.stderr
+    res = cli("scenarios", "--suite", out, "--json")
+    routes = json.loads(res.stdout)
+    assert res.returncode == 0 and len(routes) == 88 and routes[0]["route_id"] == "F0001"
+    one_line_error(cli("scenarios", "--fresh", 2), "--out FILE.toml")
+    one_line_error(cli("scenarios", "--fresh", 99, "--out", tmp_path / "x.toml"), "per_type")
+    assert not (tmp_path / "x.toml").exists()
+
+
 def test_preview_writes_a_picture(tmp_path):
     res = cli("scenarios", "--preview", "PedestrianCrossing", "--out", tmp_path / "p.png")
     assert res.returncode == 0, res.stderr

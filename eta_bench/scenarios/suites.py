@@ -161,5 +161,21 @@ def generate(out_dir: Path = SUITE_DIR) -> dict[str, int]:
     return {"bench2drive220": len(b2d), "mini": len(mini), "smoke": len(smoke), "train": len(train)}
 
 
+FRESH_SEED0 = 10_000_000  # route seeds of fresh suites start here: disjoint from the committed ones
+FRESH_MAX_PER_TYPE = 20
+
+
+def fresh_suite(per_type: int, seed: int) -> list[RouteSpec]:
+    """A suite drawn anew from the declared parameter ranges: per_type routes of every type,
+    parameters, towns and weathers from `seed`, route seeds disjoint from every committed suite
+    (bench2drive220 from 1001, train from 100001) and from other fresh seeds. For a check that
+    an agent is not tuned to the committed routes; not a baseline."""
+    if not 1 <= per_type <= FRESH_MAX_PER_TYPE:
+        raise ScenarioError(f"fresh suite: per_type must be 1..{FRESH_MAX_PER_TYPE}, got {per_type}")
+    if seed < 0:
+        raise ScenarioError(f"fresh suite: seed must be >= 0, got {seed}")
+    return _routes(per_type, FRESH_SEED0 + 1000 * seed, "F", FRESH_SEED0 + seed)
+
+
 if __name__ == "__main__":
     print(generate())

@@ -11,7 +11,7 @@ from eta_bench.metrics.tables import ABILITIES, ALL_SCENARIO_TYPES
 from eta_bench.scenarios import registry
 from eta_bench.scenarios.gym import env_id, register_all
 from eta_bench.scenarios.registry import ScenarioError
-from eta_bench.scenarios.suites import dumps_suite, load_suite
+from eta_bench.scenarios.suites import dumps_suite, fresh_suite, load_suite
 from eta_bench.sim.world import RouteSpec
 
 TYPES = sorted(registry.all_types())
@@ -81,6 +81,21 @@ def test_suites_have_the_bench2drive_shape():
     assert not evaluation & {r.seed for r in train.routes}
     assert not {(r.type, tuple(sorted(r.params.items()))) for r in b2d.routes} & {
         (r.type, tuple(sorted(r.params.items()))) for r in train.routes}
+
+
+def test_a_fresh_suite_is_new_routes_of_every_type():
+    routes = fresh_suite(3, 1)
+    assert len(routes) == 3 * 44 and set(collections.Counter(r.type for r in routes).values()) == {3}
+    committed = {r.seed for name in ("bench2drive220", "train") for r in load_suite(name).routes}
+    assert not committed & {r.seed for r in routes}
+    assert not {r.seed for r in routes} & {r.seed for r in fresh_suite(3, 2)}
+    b2d = {(r.type, tuple(sorted(r.params.items()))) for r in load_suite("bench2drive220").routes}
+    assert not b2d & {(r.type, tuple(sorted(r.params.items()))) for r in routes}
+    again = fresh_suite(3, 1)  # a seed gives the same suite
+    assert [(r.seed, r.params, r.weather) for r in again] == [(r.seed, r.params, r.weather)
+                                                              for r in routes]
+    with pytest.raises(ScenarioError, match="per_type"):
+        fresh_suite(0, 1)
 
 
 def _write(tmp_path, text):
