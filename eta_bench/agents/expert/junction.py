@@ -133,7 +133,7 @@ def body_radius(length: float, width: float) -> float:
 
 @dataclass
 class Conflict:
-    """An actor the ego would meet crossing now (junction_clear's test): whether it is a merge
+    """An actor the ego would meet crossing now (conflicts): whether it is a merge
     (it joins the ego's exit behind it), and whether it yields: a car on its lane that, braking
     comfortably once the ego is in its path, stops short of where it would meet it."""
 
@@ -143,12 +143,6 @@ class Conflict:
     lanes: tuple = ()
     slack: float = 0.0  # [m] room it would have left standing (negative: it cannot stop so)
     t_brake: float = 0.0  # [s] from now: when it would brake for the ego
-
-
-def junction_clear(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, v0,
-                   s_out) -> bool:
-    """Whether the ego, going now, crosses the junction without meeting anyone (conflicts)."""
-    return not conflicts(cfg, plan, snap, path, s_e, v, v0, s_out)
 
 
 def _candidates(cfg: ExpertConfig, snap: Snapshot) -> list:

@@ -35,7 +35,7 @@ def test_gate_and_conflict_point(cfg):
 def test_clear_without_traffic_and_not_with_a_crossing_car(cfg):
     snap, plan, gate = _setup(cfg)
     s_e = gate.s_in - 8.0
-    assert jc.junction_clear(cfg, plan, snap, plan.base, s_e, 5.0, 8.0, gate.s_out)
+    assert not jc.conflicts(cfg, plan, snap, plan.base, s_e, 5.0, 8.0, gate.s_out)
     # A car on another arm's approach, timed to reach the ego's path in the box when the ego does.
     k = plan.index(0.5 * (gate.s_in + gate.s_out))
     conflict = plan.base[k]
@@ -51,14 +51,14 @@ def test_clear_without_traffic_and_not_with_a_crossing_car(cfg):
         p = ln.position(ln.length - dist, 0.0)
         car = actor(*p, heading=ln.heading_at(ln.length - dist), speed=8.0, lane=li)
         busy = dataclasses.replace(snap, actors=(car,))
-        if not jc.junction_clear(cfg, plan, busy, plan.base, s_e, 5.0, 8.0, gate.s_out):
+        if jc.conflicts(cfg, plan, busy, plan.base, s_e, 5.0, 8.0, gate.s_out):
             break
     else:
         raise AssertionError("no crossing car kept the ego waiting")
     # The same car far away (beyond the forecast's reach) does not.
     far = dataclasses.replace(car, x=car.x - 200.0 * np.cos(car.heading),
                               y=car.y - 200.0 * np.sin(car.heading))
-    assert jc.junction_clear(cfg, plan, dataclasses.replace(snap, actors=(far,)), plan.base, s_e,
+    assert not jc.conflicts(cfg, plan, dataclasses.replace(snap, actors=(far,)), plan.base, s_e,
                              5.0, 8.0, gate.s_out)
 
 
@@ -100,7 +100,7 @@ def test_a_car_in_the_lane_beside_the_waiting_point_does_not_hold_the_ego(cfg):
     li = snap.road.closest_lane(side, h)
     car = actor(*side, heading=h, speed=8.0, lane=li)
     busy = dataclasses.replace(snap, actors=(car,))
-    assert jc.junction_clear(cfg, plan, busy, plan.base, s_e, 0.0, 8.0, gate.s_out)
+    assert not jc.conflicts(cfg, plan, busy, plan.base, s_e, 0.0, 8.0, gate.s_out)
 
 
 def test_a_committed_gate_is_asked_again_once_the_ego_stands_short_of_the_conflict(cfg):
@@ -133,19 +133,19 @@ def test_a_crossing_walker_closes_the_gate(cfg, kind, speed):
     snap, plan, gate = _setup(cfg)
     s_e, v = gate.s_in - 8.0, 5.0
     s_cross = 0.5 * (gate.s_in + gate.s_out)
-    # The ego's arrival there, as junction_clear forecasts it (speed capped at 8 m/s).
+    # The ego's arrival there, as the gate's conflicts forecast it (speed capped at 8 m/s).
     t_ego = (np.sqrt(v * v + 2 * cfg.junction_go_acc * (s_cross - s_e)) - v) / cfg.junction_go_acc
     w = _crossing_walker(plan, s_cross, t_ego, speed, kind)
-    assert not jc.junction_clear(cfg, plan, dataclasses.replace(snap, actors=(w,)), plan.base,
+    assert jc.conflicts(cfg, plan, dataclasses.replace(snap, actors=(w,)), plan.base,
                                  s_e, v, 8.0, gate.s_out)
     for t_meet in (-3.0, 60.0 / speed):
         w = _crossing_walker(plan, s_cross, t_meet, speed, kind)
-        assert jc.junction_clear(cfg, plan, dataclasses.replace(snap, actors=(w,)), plan.base,
+        assert not jc.conflicts(cfg, plan, dataclasses.replace(snap, actors=(w,)), plan.base,
                                  s_e, v, 8.0, gate.s_out), t_meet
     # Standing on the kerb it is not the gate's (the kerb cap's) business.
     w = dataclasses.replace(_crossing_walker(plan, s_cross, t_ego, speed, kind), speed=0.0,
                             vx=0.0, vy=0.0)
-    assert jc.junction_clear(cfg, plan, dataclasses.replace(snap, actors=(w,)), plan.base, s_e,
+    assert not jc.conflicts(cfg, plan, dataclasses.replace(snap, actors=(w,)), plan.base, s_e,
                              v, 8.0, gate.s_out)
 
 

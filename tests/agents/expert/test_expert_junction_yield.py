@@ -54,7 +54,7 @@ def test_a_far_car_yields_a_near_one_does_not(cfg):
         conf = jc.conflicts(cfg, plan, busy, plan.base, s_e, 0.0, 6.0, gate.s_out)
         assert len(conf) == 1 and not conf[0].merge
         seen[dist] = conf[0].yields
-        assert not jc.junction_clear(cfg, plan, busy, plan.base, s_e, 0.0, 6.0, gate.s_out)
+        assert jc.conflicts(cfg, plan, busy, plan.base, s_e, 0.0, 6.0, gate.s_out)
     assert seen == {5.0: False, 25.0: True}
     # From the box's edge the ego takes longer to get into the car's path: 25 m is too near.
     busy = _with(snap, _oncoming(snap, onc, 25.0))
