@@ -103,27 +103,12 @@ def test_passes_an_obstacle(type_name):
     assert not _kinds(env), _kinds(env)
 
 
-@pytest.mark.xfail(reason="world 2: the flow's cars give way to a car in their path only, the "
-                          "expert waits outside it, and their 2.5-3 s headways are shorter than "
-                          "a left turn from standstill across them takes", strict=False)
-def test_left_turn_waits_short_of_the_oncoming_lanes():
-    """Waiting to turn left, the ego stands where highway-env's oncoming traffic does not take it
-    for a leader (beyond lane width / 2 + 1 m of their lanes), so the flow it waits for goes on."""
-    from eta_bench.sim.roads import LANE_WIDTH
-
-    worst = []
-
-    def each(env, agent, obs):
-        if obs.speed < 0.1 and agent.plan_record().get("speed_cause") == "junction_yield":
-            jn = env.world.layout.junctions[0]
-            lanes = [env.world.layout.lane(jn.connectors[(3, m)]) for m in (0, 1, 2)]
-            worst.append(min(abs(ln.local_coordinates(env.world.ego.position)[1])
-                             for ln in lanes if 0 <= ln.local_coordinates(env.world.ego.position)[0] <= ln.length))
-
-    env, _ = _drive("NonSignalizedJunctionLeftTurn", {}, seed=3, each=each)
+def test_left_turn_across_a_flow_completes():
+    """Waiting to turn left across a continuous flow, the ego edges in by its own box until a
+    car of the flow gives way to it, then turns: the route completes without an incident."""
+    env, _ = _drive("NonSignalizedJunctionLeftTurn", {}, seed=3)
     assert env.monitor.termination.value == "reached"
     assert not _kinds(env)
-    assert worst and min(worst) > LANE_WIDTH / 2 + 1.0
 
 
 def test_lane_changes_through_dense_traffic():
