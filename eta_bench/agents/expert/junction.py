@@ -393,7 +393,7 @@ def own_clearance(cfg: ExpertConfig, snap: Snapshot) -> float:
     crossing its path (the car's lane ahead at its width, from its rear on); inf where none."""
     t = np.arange(0.0, cfg.junction_horizon + 1e-9, 0.25)
     e = snap.ego
-    grid = corners_grid(e.position, e.heading)
+    grid = corners_grid(e.position, np.asarray(e.heading))
     best = np.inf
     for a in _candidates(cfg, snap):
         if a.kind != "vehicle":
@@ -407,13 +407,15 @@ def own_clearance(cfg: ExpertConfig, snap: Snapshot) -> float:
     return best
 
 
-def corners_grid(p, h: float) -> np.ndarray:
-    """A 7 x 3 grid over the ego's box at position p, heading h. Shape: (21, 2)."""
+def corners_grid(p: np.ndarray, h) -> np.ndarray:
+    """A 7 x 3 grid over the ego's box at positions p (..., 2), headings h (...), corners
+    included. Shape: (..., 21, 2)."""
     u, w = np.meshgrid(np.linspace(-0.5, 0.5, 7) * EGO_L, np.linspace(-0.5, 0.5, 3) * EGO_W,
                        indexing="ij")
     u, w = u.ravel(), w.ravel()
-    c, s = np.cos(h), np.sin(h)
-    return np.stack([p[0] + u * c - w * s, p[1] + u * s + w * c], -1)
+    p = np.asarray(p, dtype=float)
+    c, s = np.cos(h)[..., None], np.sin(h)[..., None]
+    return np.stack([p[..., 0:1] + u * c - w * s, p[..., 1:2] + u * s + w * c], -1)
 
 
 def nose_s(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_from: float,
@@ -427,12 +429,7 @@ def nose_s(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_from: flo
         return None
     ep = plan.points(path, ss)
     eh = headings(plan.points(path, np.append(ss, ss[-1] + 1.0)), 0.0)[:-1]
-    # A 7 x 3 grid over the ego's box at each s. Shape: (S, 21, 2)
-    u, w = np.meshgrid(np.linspace(-0.5, 0.5, 7) * EGO_L, np.linspace(-0.5, 0.5, 3) * EGO_W,
-                       indexing="ij")
-    u, w = u.ravel(), w.ravel()
-    c, s = np.cos(eh)[:, None], np.sin(eh)[:, None]
-    grid = np.stack([ep[:, 0:1] + u * c - w * s, ep[:, 1:2] + u * s + w * c], -1)
+    grid = corners_grid(ep, eh)  # Shape: (S, 21, 2)
     best = None
     for a in _candidates(cfg, snap):
         if a.kind != "vehicle":
