@@ -388,6 +388,17 @@ def box_view(cfg: ExpertConfig, gates: list, acts, s_e: float, v: float, now: fl
     return assume_yielding(cfg, gates, acts, now), stop
 
 
+def _moving_cars(cfg: ExpertConfig, snap: Snapshot, t: np.ndarray):
+    """The cars that move on along their lanes within the gate's view, each with its forecast
+    along its lane (forecast.follow_lane) at times t: (car, positions (T, 2))."""
+    for a in _candidates(cfg, snap):
+        if a.kind != "vehicle":
+            continue
+        op, lanes = follow_lane(snap, a, t)
+        if lanes and np.linalg.norm(op[-1] - op[0]) >= 1.0:
+            yield a, op
+
+
 def own_clearance(cfg: ExpertConfig, snap: Snapshot) -> float:
     """Least distance [m] of the ego's box, as it stands, to the swept body of a moving car
     crossing its path (the car's lane ahead at its width, from its rear on); inf where none."""
@@ -395,12 +406,7 @@ def own_clearance(cfg: ExpertConfig, snap: Snapshot) -> float:
     e = snap.ego
     grid = corners_grid(e.position, np.asarray(e.heading))
     best = np.inf
-    for a in _candidates(cfg, snap):
-        if a.kind != "vehicle":
-            continue
-        op, lanes = follow_lane(snap, a, t)
-        if not lanes or np.linalg.norm(op[-1] - op[0]) < 1.0:
-            continue
+    for a, op in _moving_cars(cfg, snap, t):
         rear = a.position - 0.5 * a.length * np.array([np.cos(a.heading), np.sin(a.heading)])
         d = _polyline_distance(grid, np.vstack([rear[None], op])).min() - a.width / 2
         best = min(best, float(d))
@@ -431,12 +437,7 @@ def nose_s(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_from: flo
     eh = headings(plan.points(path, np.append(ss, ss[-1] + 1.0)), 0.0)[:-1]
     grid = corners_grid(ep, eh)  # Shape: (S, 21, 2)
     best = None
-    for a in _candidates(cfg, snap):
-        if a.kind != "vehicle":
-            continue
-        op, lanes = follow_lane(snap, a, t)
-        if not lanes or np.linalg.norm(op[-1] - op[0]) < 1.0:
-            continue
+    for a, op in _moving_cars(cfg, snap, t):
         dist = _polyline_distance(grid.reshape(-1, 2), op).reshape(len(ss), -1).min(axis=1)
         inside = np.nonzero(dist < a.width / 2 + cfg.junction_nose_clear)[0]
         if not len(inside) or inside[0] == 0:
