@@ -171,7 +171,8 @@ def fresh_suite(per_type: int, seed: int) -> list[RouteSpec]:
     (bench2drive220 from 1001, train from 100001) and from other fresh seeds. For a check that
     an agent is not tuned to the committed routes; not a baseline."""
     if not 1 <= per_type <= FRESH_MAX_PER_TYPE:
-        raise ScenarioError(f"fresh suite: per_type must be 1..{FRESH_MAX_PER_TYPE}, got {per_type}")
+        raise ScenarioError(f"fresh suite: per_type must be 1..{FRESH_MAX_PER_TYPE}, "
+                            f"got {per_type}")
     if seed < 0:
         raise ScenarioError(f"fresh suite: seed must be >= 0, got {seed}")
     return _routes(per_type, FRESH_SEED0 + 1000 * seed, "F", FRESH_SEED0 + seed)

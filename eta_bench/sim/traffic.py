@@ -208,16 +208,17 @@ class _Manners(ac.TrafficCar):
             if gap is None:
                 continue
             # It stops short of the room the crossing car needs to go on (its box moved on its
-            # length and YIELD_S0 along its lanes), not of its box: a car turning across its lane sweeps it
-            # upstream of its nose.
+            # length and YIELD_S0 along its lanes), not of its box: a car turning across its
+            # lane sweeps it upstream of its nose.
             room = path_gap(self, other, reach + other.LENGTH + YIELD_S0,
                             room=other.LENGTH + YIELD_S0)
             stop = gap if room is None else min(gap, room)
             # At the conflict already it goes on (once braking, it stops): it cannot stop short
             # of the box, or, moving on at speed, not short of the room (it would stand in it).
+            short_of_room = v * v > 2.0 * YIELD_DECEL * max(stop - YIELD_S0, 0.0)
             if other is not self._giving_way and (
                     v * v > 2.0 * YIELD_DECEL * max(gap, 0.0) or
-                    (v > YIELD_PASS_SPEED and v * v > 2.0 * YIELD_DECEL * max(stop - YIELD_S0, 0.0))):
+                    (v > YIELD_PASS_SPEED and short_of_room)):
                 continue
             v_o = max(float(getattr(other, "speed", 0.0)), 0.0)
             g_o = path_gap(other, self, YIELD_REACH + YIELD_REACH_RATE * v_o)

@@ -399,14 +399,18 @@ def _moving_cars(cfg: ExpertConfig, snap: Snapshot, t: np.ndarray):
             yield a, op
 
 
-def own_clearance(cfg: ExpertConfig, snap: Snapshot) -> float:
+def _gate_times(cfg: ExpertConfig) -> np.ndarray:
+    return np.arange(0.0, cfg.junction_horizon + 1e-9, 0.25)
+
+
+def own_clearance(cfg: ExpertConfig, snap: Snapshot, cars=None) -> float:
     """Least distance [m] of the ego's box, as it stands, to the swept body of a moving car
-    crossing its path (the car's lane ahead at its width, from its rear on); inf where none."""
-    t = np.arange(0.0, cfg.junction_horizon + 1e-9, 0.25)
+    crossing its path (the car's lane ahead at its width, from its rear on); inf where none.
+    cars: _moving_cars, where the caller has them."""
     e = snap.ego
     grid = corners_grid(e.position, np.asarray(e.heading))
     best = np.inf
-    for a, op in _moving_cars(cfg, snap, t):
+    for a, op in cars if cars is not None else _moving_cars(cfg, snap, _gate_times(cfg)):
         rear = a.position - 0.5 * a.length * np.array([np.cos(a.heading), np.sin(a.heading)])
         d = _polyline_distance(grid, np.vstack([rear[None], op])).min() - a.width / 2
         best = min(best, float(d))
@@ -425,11 +429,11 @@ def corners_grid(p: np.ndarray, h) -> np.ndarray:
 
 
 def nose_s(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_from: float,
-           s_to: float) -> float | None:
+           s_to: float, cars=None) -> float | None:
     """Route s [m] of the ego's centre up to which it may edge into the junction: its box stays
     nose_clear clear of the swept body of every moving car crossing its path (the car's lane
-    ahead at its width); None where no car crosses it between s_from and s_to."""
-    t = np.arange(0.0, cfg.junction_horizon + 1e-9, 0.25)
+    ahead at its width); None where no car crosses it between s_from and s_to. cars:
+    _moving_cars, where the caller has them."""
     ss = np.arange(s_from, s_to + 1e-9, 0.25)
     if len(ss) < 2:
         return None
@@ -437,7 +441,7 @@ def nose_s(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_from: flo
     eh = headings(plan.points(path, np.append(ss, ss[-1] + 1.0)), 0.0)[:-1]
     grid = corners_grid(ep, eh)  # Shape: (S, 21, 2)
     best = None
-    for a, op in _moving_cars(cfg, snap, t):
+    for a, op in cars if cars is not None else _moving_cars(cfg, snap, _gate_times(cfg)):
         dist = _polyline_distance(grid.reshape(-1, 2), op).reshape(len(ss), -1).min(axis=1)
         inside = np.nonzero(dist < a.width / 2 + cfg.junction_nose_clear)[0]
         if not len(inside) or inside[0] == 0:
@@ -501,19 +505,20 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
             continue
         if not conf:
             continue
-        nose = None
+        nose, cars = None, None
         edging = all(c.actor.kind in VEHICLE_KINDS and not c.merge for c in conf)
         if edging:
-            nose = nose_s(cfg, plan, snap, path, max(s_e, stop_s - EGO_L / 2), g.s_out)
+            cars = list(_moving_cars(cfg, snap, _gate_times(cfg)))
+            nose = nose_s(cfg, plan, snap, path, max(s_e, stop_s - EGO_L / 2), g.s_out, cars)
         if nose is not None:
             stop_s = max(stop_s, nose + EGO_L / 2)
         # Standing mid-turn, the ego's heading lags its path's, so its own box is further from
         # the crossing cars' swept bodies than its path's at the same s: past the nose point it
-        # edges on while its own box is still nose_clear clear of them (each tick anew).
-        # Its stop point stays ahead by the clearance left, over EDGE_RATE (the box's corner
-        # nears a lane it crosses up to that fast per metre on, turning).
+        # edges on while its own box is still nose_clear clear of them (each tick anew), its
+        # stop point ahead by the clearance left over EDGE_RATE (the corner of a turning box
+        # nears a lane it crosses up to that fast per metre on).
         if edging and front >= stop_s - 1.0:
-            room = own_clearance(cfg, snap) - cfg.junction_nose_clear
+            room = own_clearance(cfg, snap, cars) - cfg.junction_nose_clear
             if 0.05 < room < np.inf:
                 stop_s = max(stop_s, front + cfg.idm_s0_gate + min(room / EDGE_RATE, NOSE_STEP))
                 g.edging = True
