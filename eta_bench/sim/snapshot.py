@@ -9,9 +9,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from eta_bench.record import DT
+from eta_bench.sim.traffic import path_lanes_of
 
 LaneIndex = tuple[str, str, int]
 BRAKE_LIGHT_DECEL = 0.5  # [m/s2] brake lights are on while an actor decelerates faster than this
+BLINK_DIST = 30.0  # [m] a car signals a turn at a junction this far before its connector, and on it
+BLINK_TURN = 0.5  # [rad] a connector that turns the car this much or more is a turn
 LANE_STEP = 0.5  # [m] spacing of the lane centre polylines
 WALKER_LANE_MARGIN = 0.0  # [m] a walker counts as on a lane within its half width plus this
 
@@ -26,7 +29,9 @@ def _frozen(a) -> np.ndarray:
 class ActorState:
     """One actor as it is now. Box centre (x, y) [m], heading [rad] (CARLA frame: y right of x,
     clockwise), length and width [m]; velocity and acceleration [m/s], [m/s2] in the world frame;
-    yaw rate [rad/s]; the lane it is on (None off the lanes); brake lights on while decelerating."""
+    yaw rate [rad/s]; the lane it is on (None off the lanes); brake lights on while decelerating;
+    the turn signal of a car whose path turns at a junction within BLINK_DIST (as CARLA's
+    traffic sets its vehicles' blinkers)."""
 
     actor_id: int
     kind: str  # vehicle | emergency | pedestrian | bicycle | parked | cone | accident | debris | door | ego
@@ -43,6 +48,7 @@ class ActorState:
     yaw_rate: float
     lane: LaneIndex | None
     brake_lights: bool
+    blinker: int = 0  # turn signal: +1 right, -1 left, 0 off
 
     @property
     def position(self) -> np.ndarray:
@@ -317,7 +323,29 @@ class SnapshotBuilder:
                           y=float(a.position[1]), heading=yaw, length=float(a.LENGTH),
                           width=float(a.WIDTH), vx=float(vx), vy=float(vy), speed=v, ax=float(ax),
                           ay=float(ay), yaw_rate=float(yr), lane=lane,
-                          brake_lights=bool(along < -BRAKE_LIGHT_DECEL))
+                          brake_lights=bool(along < -BRAKE_LIGHT_DECEL),
+                          blinker=self._blinker(a) if kind in ("vehicle", "emergency") else 0)
+
+    def _blinker(self, car) -> int:
+        """The turn signal of a car (+1 right, -1 left, 0 off): on where the first junction
+        connector of its path (traffic.path_lanes_of) within BLINK_DIST turns it BLINK_TURN or
+        more (CARLA frame: a clockwise heading change is a right turn), and on that connector."""
+        if getattr(car, "lane_index", None) is None:
+            return 0  # a scripted actor off the lane network (HighwayCutIn's cutter)
+        offset = 0.0
+        for k, li in enumerate(path_lanes_of(car)):
+            try:
+                ln = self.road.lane(tuple(li))
+            except KeyError:
+                return 0
+            s0 = float(ln.local_coordinates(car.position)[0]) if k == 0 else 0.0
+            if ln.junction >= 0:
+                turn = (ln.headings[-1] - ln.headings[0] + np.pi) % (2 * np.pi) - np.pi
+                return int(np.sign(turn)) if abs(turn) >= BLINK_TURN else 0
+            offset += ln.length - s0
+            if offset > BLINK_DIST:
+                return 0
+        return 0
 
     def _walker_lane(self, a):
         """The lane a walker or prop stands on (centre within the lane's width), else None."""

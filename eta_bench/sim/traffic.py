@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+from highway_env.road.lane import CircularLane
 
 from eta_bench.record import DT
 from eta_bench.sim import actors as ac
@@ -54,7 +55,7 @@ FLOW_SLOW = 2.0  # [m/s] ... up to IDM's headway behind one this much below the 
 CROSSING = np.radians(45)  # heading difference from which a car is crossing, not leading
 
 
-def _path_lanes(car) -> list:
+def path_lanes_of(car) -> list:
     """The lanes a car will drive, from its current one: `path_lanes` (the ego's route lanes;
     highway-env's own `route` of the ego holds its current lane only) or its route (traffic;
     highway-env drops a lane from it at that lane's end), else its current lane alone."""
@@ -85,12 +86,12 @@ def _grid(x: float, y: float, heading: float, length: float, width: float) -> np
 
 def _box_points(car, room: float = 0.0) -> np.ndarray:
     """A 7 x 3 grid over a car's box, corners included, and with `room` [m] the same grid
-    moved on by room / 3, 2 room / 3 and room along the lanes it will drive (_path_lanes; along
+    moved on by room / 3, 2 room / 3 and room along the lanes it will drive (path_lanes_of; along
     its heading off them): where it will be. Shape: (21 or 84, 2)."""
     pts = [_grid(*car.position, car.heading, car.LENGTH, car.WIDTH)]
     if room <= 0.0:
         return pts[0]
-    lanes = _path_lanes(car)
+    lanes = path_lanes_of(car)
     net = car.road.network if car.road is not None else None
     for k in (1, 2, 3):
         d = k * room / 3
@@ -114,19 +115,25 @@ def _box_points(car, room: float = 0.0) -> np.ndarray:
 def path_gap(car, other, reach: float, room: float = 0.0) -> float | None:
     """Distance [m] along `car`'s path from its front bumper to the first point of `other`'s
     box (moved on up to `room` m along its path, _box_points) inside its corridor (its
-    path's centre line +- half its width + YIELD_MARGIN), looking `reach` m ahead; None if
-    the box is not in it. Negative: the box is already beside the front bumper."""
+    path's centre line +- half its width + YIELD_MARGIN, and on the outside of an arc as far
+    again as its box's corners sweep beyond that band), looking `reach` m ahead; None if the
+    box is not in it. Negative: the box is already beside the front bumper."""
     from eta_bench.sim.world import _lane_coords  # world.py imports this module
 
     net = car.road.network
     pts = _box_points(other, room)
     half = car.WIDTH / 2 + YIELD_MARGIN
     best, offset = None, 0.0
-    for k, li in enumerate(_path_lanes(car)):
+    for k, li in enumerate(path_lanes_of(car)):
         ln = net.get_lane(li)
         s0 = float(ln.local_coordinates(car.position)[0]) if k == 0 else 0.0
         s, r = _lane_coords(ln, pts)
-        hit = (np.abs(r) < half) & (s >= s0) & (s <= ln.length)
+        lim = half
+        if type(ln) is CircularLane:
+            # On an arc the box's outer corners sweep outside the band of its centre path.
+            out = np.hypot(ln.radius + car.WIDTH / 2, car.LENGTH / 2) - (ln.radius + car.WIDTH / 2)
+            lim = np.where(ln.direction * r < 0.0, half + out, half)
+        hit = (np.abs(r) < lim) & (s >= s0) & (s <= ln.length)
         if hit.any():
             d = offset + float(s[hit].min()) - s0
             best = d if best is None else min(best, d)
@@ -162,8 +169,9 @@ class _Manners(ac.TrafficCar):
         """In a junction, highway-env's lane test takes a car on a crossing or diverging
         connector for a leader (within a lane width of the arc), and two such cars wait for
         each other for good. There, only a car in this car's path (laterally within the two
-        half widths) and heading its way (within 45 degrees) leads it; a crossing car is given
-        way to instead (`act`)."""
+        half widths and 0.3 m of its lane or the next lanes of its path, _path_lateral) and
+        heading its way (within 45 degrees) leads it; a crossing car is given way to instead
+        (`act`)."""
         if self.road is not None and other in self.road.objects and self.lane is not None:
             # A prop (cone, sign, debris) beside the lane is no leader: highway-env's lane test
             # reaches 1 m past the lane's edge, so a cone line at the next lane's edge would
@@ -174,8 +182,23 @@ class _Manners(ac.TrafficCar):
         if lane == self.lane_index or (self.lane_index not in self.connectors
                                        and lane not in self.connectors):
             return True
-        lat = abs(self.lane.local_coordinates(other.position)[1]) if self.lane is not None else 0.0
-        return _heading_gap(self, other) < CROSSING and lat < (self.WIDTH + other.WIDTH) / 2 + 0.3
+        return _heading_gap(self, other) < CROSSING and \
+            self._path_lateral(other.position) < (self.WIDTH + other.WIDTH) / 2 + 0.3
+
+    def _path_lateral(self, p) -> float:
+        """Least lateral offset [m] of point p from this car's path: its current lane, and the
+        next two lanes of its path (path_lanes_of) between their ends. A car on its approach
+        measured only against that lane's line would miss one turning ahead of it in the box
+        (highway-env extrapolates the line), and drive into it."""
+        if self.lane is None:
+            return 0.0
+        best = abs(float(self.lane.local_coordinates(p)[1]))
+        for li in path_lanes_of(self)[1:3]:
+            ln = self.road.network.get_lane(li)
+            s, r = ln.local_coordinates(p)
+            if 0.0 <= s <= ln.length:
+                best = min(best, abs(float(r)))
+        return best
 
     def act(self, action=None):
         self.crashed = False
@@ -238,7 +261,7 @@ class _Manners(ac.TrafficCar):
     def _junction_ahead(self, reach: float) -> bool:
         """Does this car's path enter or run through a junction within `reach` [m]?"""
         offset = 0.0
-        for k, li in enumerate(_path_lanes(self)):
+        for k, li in enumerate(path_lanes_of(self)):
             if li in self.connectors:
                 return True
             ln = self.road.network.get_lane(li)

@@ -18,7 +18,7 @@ from eta_bench.sim.world import RouteSpec
 ALLOWED = {
     sn.Snapshot: {"tick", "time", "ego", "actors", "lights", "stop_signs", "road", "route"},
     sn.ActorState: {"actor_id", "kind", "x", "y", "heading", "length", "width", "vx", "vy",
-                    "speed", "ax", "ay", "yaw_rate", "lane", "brake_lights"},
+                    "speed", "ax", "ay", "yaw_rate", "lane", "brake_lights", "blinker"},
     sn.LightState: {"light_id", "state", "held", "lanes"},
     sn.StopSignState: {"lane", "s"},
     sn.RoadMap: {"lanes", "junctions", "sample_points", "sample_lane"},
@@ -269,3 +269,54 @@ def test_a_standing_props_lane_is_kept_and_a_moved_one_is_looked_up_again():
     obs = env.observation((), privileged=True)
     moved = next(a for a in obs.snapshot.actors if a.actor_id == int(off.actor_id))
     assert moved.lane == _lane_now(road, off) == target.index
+
+
+def _flow_turns(rng):
+    """A junction with one car per connector of one arm (a flow each, placed 15 m apart on
+    its approach), the ego standing on another arm's approach."""
+    from eta_bench.sim import roads
+    from eta_bench.sim.world import Leg, World
+
+    lay = roads.junction(arm_length=80.0, speed_limit=10.0)
+    jn = lay.junctions[0]
+    w = World(lay, rng)
+    w.background.enabled = False
+    a = jn.approaches[0]
+    w.set_route([Leg(a, 0.0, 20.0)])
+    w.spawn_ego(s=5.0)
+    for n, m in enumerate((0, 1, 3)):  # straight, right, left; one car each, 15 m apart
+        w.add_flow([jn.approaches[2], jn.connectors[(2, m)], jn.exits[m]], 8.0,
+                   source_dist_interval=(500.0, 600.0), source_s=15.0 * n)
+    return w
+
+
+def test_cars_signal_the_turn_they_take_at_a_junction():
+    """A car whose path turns at the junction ahead signals that way (CARLA frame: clockwise
+    is right) from BLINK_DIST before its connector and on it; a car going straight, or still
+    far from the junction, does not."""
+    env = EtaEnv(RouteSpec("t", "Test", seed=0), lambda p, rng: _flow_turns(rng))
+    env.reset(seed=0)
+    w = env.world
+    net = w.road.network
+    seen = {}
+    for _ in range(int(14.0 / DT)):
+        env.tick([-1.0, 0.0])
+        snap = env.observation((), True).snapshot
+        for fl in w.flows:
+            for car in fl.cars:
+                st = next(s for s in snap.actors if s.actor_id == car.actor_id)
+                con = net.get_lane(fl.route[1])
+                turn = (con.heading_at(con.length) - con.heading_at(0.0) + np.pi) % (2 * np.pi) - np.pi
+                start = net.get_lane(fl.route[0])
+                if car.lane_index == fl.route[0]:
+                    to_go = start.length - start.local_coordinates(car.position)[0]
+                else:  # in the junction (signalling) or past it (not)
+                    to_go = 0.0 if car.lane_index[0] == fl.route[1][0] else np.inf
+                want = int(np.sign(turn)) if abs(turn) >= sn.BLINK_TURN and to_go <= sn.BLINK_DIST else 0
+                seen.setdefault(fl.route[1], set()).add((st.blinker, want, to_go > sn.BLINK_DIST))
+    signs = set()
+    for con, obs in seen.items():
+        assert all(b == want for b, want, _ in obs), (con, obs)
+        signs |= {b for b, _, _ in obs}
+        assert any(far for _, _, far in obs)  # each seen far off, with its signal off, too
+    assert signs == {-1, 0, 1}  # a left, a right and a straight path all seen

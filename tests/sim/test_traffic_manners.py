@@ -11,7 +11,8 @@ from eta_bench.scenarios.types.urban import _oncoming_car
 from eta_bench.sim import actors as ac
 from eta_bench.sim import roads
 from eta_bench.sim.env import EtaEnv
-from eta_bench.sim.traffic import YIELD_REACH, YIELD_REACH_RATE, YIELD_S0, FlowCar, path_gap
+from eta_bench.sim.traffic import (YIELD_MARGIN, YIELD_REACH, YIELD_REACH_RATE, YIELD_S0, FlowCar,
+                                    path_gap)
 from eta_bench.sim.world import Leg, RouteSpec, World
 
 L0, L1, BACK = ("a", "b", 0), ("a", "b", 1), ("b", "a", 0)
@@ -307,3 +308,65 @@ def test_a_source_never_spawns_a_car_it_cannot_stop_behind_a_standing_one():
     _run(env, 8.0, watch)
     assert np.linalg.norm(w.ego.position - start) < 0.05
     assert worst > 0.5  # no car touched the one ahead of it
+
+
+def test_the_corridor_reaches_as_far_as_the_box_sweeps_outside_an_arc():
+    """On an arc a car's box corners sweep outside the band of its centre path (by
+    hypot(R + W/2, L/2) - (R + W/2) at radius R): a box that far outside the band plus
+    YIELD_MARGIN on the arc's outside is in the car's path, and not beyond; on its inside the
+    band alone holds the box."""
+    lay = roads.junction(arm_length=80.0, speed_limit=10.0)
+    jn = lay.junctions[0]
+    w = World(lay, np.random.default_rng(0))
+    w.background.enabled = False
+    w.set_route(_junction_legs(lay, 0, 1, s0=10.0))
+    w.spawn_ego(s=20.0)
+    con = jn.connectors[(2, 1)]  # a right turn
+    arc = lay.lane(con)
+    assert type(arc).__name__ == "CircularLane"
+    car = FlowCar(w.road, arc.position(0.0, 0.0), arc.heading_at(0.0), 5.0, target_lane_index=con,
+                  target_speed=5.0, route=[con, jn.exits[1]], enable_lane_change=False)
+    w.road.vehicles.append(car)
+    bulge = np.hypot(arc.radius + car.WIDTH / 2, car.LENGTH / 2) - (arc.radius + car.WIDTH / 2)
+    assert bulge > 0.3
+    half = car.WIDTH / 2 + YIELD_MARGIN
+    s_mid = arc.length / 2
+    ego = w.ego
+    for side, lateral, inside in ((-1, half + bulge - 0.1, True), (-1, half + bulge + 0.1, False),
+                                  (1, half + 0.3, False)):
+        # The ego's box facing the arc's centre, its near end `lateral` from the centre path on
+        # that side (-1 outside).
+        r = side * arc.direction * (lateral + ego.LENGTH / 2)
+        ego.position = np.asarray(arc.position(s_mid, r), dtype=float)
+        ego.heading = float(arc.heading_at(s_mid)) + np.pi / 2
+        gap = path_gap(car, ego, 40.0)
+        assert (gap is not None) == inside, (side, lateral, gap)
+
+
+def test_a_car_on_its_approach_follows_one_turning_ahead_of_it_in_the_box():
+    """A car on its approach takes a car ahead on its own turn in the box for its leader, though
+    that car stands off the approach lane's line (highway-env extrapolates it): measured only
+    against that line it drove into the ego standing mid-turn (bench2drive220 0031, background
+    car 2 at 7.7 m/s)."""
+    lay = roads.junction(arm_length=80.0, speed_limit=10.0)
+    jn = lay.junctions[0]
+    w = World(lay, np.random.default_rng(0))
+    w.background.enabled = False
+    legs = _junction_legs(lay, 0, 1, s0=40.0)
+    w.set_route(legs)
+    app, con = lay.lane(jn.approaches[0]), lay.lane(jn.connectors[(0, 1)])
+    w.spawn_ego(s=40.0)
+    ego = w.ego
+    ego.position = np.asarray(con.position(0.6 * con.length, 0.0), dtype=float)
+    ego.heading = float(con.heading_at(0.45 * con.length))  # its heading lags its path's
+    car = FlowCar(w.road, app.position(app.length - 12.0, 0.0), app.heading_at(0.0), 7.0,
+                  target_lane_index=jn.approaches[0], target_speed=7.0,
+                  route=[jn.approaches[0], jn.connectors[(0, 1)], jn.exits[1]],
+                  enable_lane_change=False)
+    car.connectors = frozenset(li for _, li in jn.connectors.items())
+    w.road.vehicles.append(car)
+    assert abs(app.local_coordinates(ego.position)[1]) > (car.WIDTH + ego.WIDTH) / 2 + 0.3
+    assert car.leads(ego)
+    w.road._snap = None
+    front, _ = w.road.neighbour_vehicles(car)
+    assert front is ego

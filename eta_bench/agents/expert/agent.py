@@ -98,7 +98,7 @@ class ExpertAgent(Agent):
             if a < acc:
                 acc, cause = a, why
 
-        lead = speed.leaders(cfg, plan, acts, path, s_e, v)
+        lead = speed.leaders(cfg, plan, acts, path, s_e, v, snap)
         for gap, vl, i, static in lead:
             s0 = cfg.idm_s0_vehicle
             if static and self.lateral.pass_target is not None and i in self.lateral.pass_target:
@@ -128,11 +128,12 @@ class ExpertAgent(Agent):
         go = None
         if any(g.state == "go" and g.s_in - cfg.junction_check_dist < s_e < g.s_out
                for g in self.gates):
-            go = (cfg.junction_go_acc, v0)
+            go = (cfg.junction_go_acc, v0,
+                  lambda t, v_go: junction.go_profile(cfg, plan, snap, path, s_e, v_go, v0, t)[0])
         # The cars of a claimed crossing brake for the ego; a gate's hold stops its forecast.
         box_acts, stop = junction.box_view(cfg, self.gates, acts, s_e, v, snap.time)
         t_hit, who = forecast.first_overlap(cfg, plan, box_acts, ego, path, s_e, v, horizon, go,
-                                            stop)
+                                            stop, snap)
         if t_hit is not None:
             d_hit = max(v, cfg.forecast_plan_min_speed) * t_hit
             need = -v * v / (2 * max(d_hit - 3.0, 0.5)) - 0.5

@@ -9,7 +9,7 @@ import numpy as np
 from eta_bench.agents.expert.config import (EGO_L, EGO_W, STATIC_KINDS, VEHICLE_KINDS,
                                             WALKER_KINDS, ExpertConfig)
 from eta_bench.agents.expert.route import RoutePlan
-from eta_bench.sim.snapshot import ActorState, RoadMap, Snapshot
+from eta_bench.sim.snapshot import BLINK_TURN, ActorState, RoadMap, Snapshot
 
 MAX_YAW_RATE = 1.0  # [rad/s] yaw rates are clipped to this in rollouts
 STOP_DECEL = 3.5  # [m/s2] a car that needs more than this to stop at a red line is taken to run it
@@ -96,15 +96,28 @@ def ctrv(pos, yaw, v, yaw_rate, t, acc=None) -> tuple[np.ndarray, np.ndarray]:
     return pos[:, None, :] + np.stack([dx, dy], -1), h
 
 
-def lane_sequence(road: RoadMap, lane, depth: int = 3) -> list:
+def turn_of(road: RoadMap, lane) -> float:
+    """Heading change [rad] along a lane (CARLA frame: > 0 turns right)."""
+    h = road.lane(lane).headings
+    return float((h[-1] - h[0] + np.pi) % (2 * np.pi) - np.pi)
+
+
+def lane_sequence(road: RoadMap, lane, depth: int = 3, blinker: int = 0) -> list:
     """The lane and the lanes it most likely leads into: at each end the successor that keeps
-    the heading best (a car's turn shows only once it is on a connector)."""
+    the heading best, or, for a car signalling a turn (blinker: +1 right, -1 left), the
+    junction connector that turns it most that way (else a car's turn shows only once it is
+    on a connector)."""
     seq = [tuple(lane)]
     for _ in range(depth):
         ln = road.lane(seq[-1])
         if not ln.successors:
             break
         h_end = ln.headings[-1]
+        turns = [li for li in ln.successors if road.lane(li).junction >= 0 and
+                 blinker * turn_of(road, li) >= BLINK_TURN]
+        if turns and ln.junction < 0:
+            seq.append(tuple(max(turns, key=lambda li: blinker * turn_of(road, li))))
+            continue
         best = min(ln.successors, key=lambda li: abs(
             (road.lane(li).headings[0] - h_end + np.pi) % (2 * np.pi) - np.pi)
             + 10.0 * (li[0] == seq[-1][1] and li[1] == seq[-1][0]))
@@ -140,22 +153,36 @@ def red_line_gap(snap: Snapshot, a: ActorState) -> float | None:
     return best
 
 
-def follow_lane(snap: Snapshot, a: ActorState, t: np.ndarray) -> tuple[np.ndarray, list]:
+def on_lane(road: RoadMap, a: ActorState) -> float | None:
+    """Arc length [m] of a car along its lane where it drives along it (heading within 0.2 rad
+    of the lane's, inside its width), else None."""
+    if a.lane is None:
+        return None
+    ln = road.lane(a.lane)
+    s0, lat = ln.local_coordinates(a.position)
+    dh = abs((ln.heading_at(s0) - a.heading + np.pi) % (2 * np.pi) - np.pi)
+    return float(s0) if dh < 0.2 and abs(lat) < ln.width / 2 else None
+
+
+def follow_lane(snap: Snapshot, a: ActorState, t: np.ndarray,
+                acc: float = 0.0) -> tuple[np.ndarray, list]:
     """Positions (T, 2) of a car driving on along its lane and the likeliest successors at its
-    present speed, stopping at a red line it can stop at; where the car is off its lane's heading
-    or turning, constant speed and yaw rate. Returns the positions and the lanes followed."""
+    present speed (braking at acc [m/s2] to a stop where acc < 0), stopping at a red line it can
+    stop at; where the car is off its lane's heading or turning, constant speed and yaw rate.
+    Returns the positions and the lanes followed."""
     road = snap.road
-    aligned = False
-    if a.lane is not None:
-        ln = road.lane(a.lane)
-        s0, lat = ln.local_coordinates(a.position)
-        dh = abs((ln.heading_at(s0) - a.heading + np.pi) % (2 * np.pi) - np.pi)
-        aligned = dh < 0.2 and abs(lat) < ln.width / 2
-    if not aligned or a.speed < 0.05:
-        p, _ = ctrv(a.position, a.heading, a.speed, 0.0 if a.speed < 0.05 else a.yaw_rate, t)
+    s0 = on_lane(road, a)
+    if s0 is None or a.speed < 0.05:
+        p, _ = ctrv(a.position, a.heading, a.speed, 0.0 if a.speed < 0.05 else a.yaw_rate, t,
+                    None if acc >= 0.0 else np.array([acc]))
         return p[0], [a.lane] if a.lane is not None else []
-    lanes = lane_sequence(road, a.lane)
-    dist = a.speed * np.asarray(t, dtype=float)
+    lanes = lane_sequence(road, a.lane, blinker=a.blinker)
+    t = np.asarray(t, dtype=float)
+    if acc < 0.0:
+        tb = np.minimum(t, a.speed / -acc)
+        dist = a.speed * tb + 0.5 * acc * tb * tb
+    else:
+        dist = a.speed * t
     gap = red_line_gap(snap, a)
     if gap is not None:
         dist = np.minimum(dist, max(gap, 0.0))
@@ -182,12 +209,15 @@ def along_lanes(road, lanes, s0: float, dist: np.ndarray) -> np.ndarray:
 def ego_boxes(cfg: ExpertConfig, plan: RoutePlan, path, s_e, v, horizon, go=None, stop=None):
     """Times (T,) and ego boxes (T, 4, 2) along the planned path at the present speed (at least
     the planning floor), heading along the path, grown above 5 m/s. go: (acceleration [m/s2],
-    speed cap [m/s]) of a crossing the ego has committed to: it speeds up as planned. stop:
+    speed cap [m/s], and optionally profile(t, v): the route s [m] of its centre at times t
+    setting off at v) of a crossing the ego has committed to: it speeds up as planned. stop:
     route s [m] where the ego's centre stops as planned (a junction gate holds it there)."""
     t = np.arange(0.0, horizon + 1e-9, cfg.forecast_dt)
     vp = max(v, cfg.forecast_plan_min_speed)
     if go is None:
         ss = s_e + vp * t
+    elif len(go) > 2:
+        ss = go[2](t, v)  # the profile sets off from the speed it has: no planning floor
     else:
         vv = np.minimum(vp + go[0] * t, max(go[1], vp))
         ss = s_e + np.concatenate([[0.0], np.cumsum(0.5 * (vv[1:] + vv[:-1]) * np.diff(t))])
@@ -205,11 +235,17 @@ def ego_boxes(cfg: ExpertConfig, plan: RoutePlan, path, s_e, v, horizon, go=None
 
 
 def first_overlap(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, ego, path, s_e, v,
-                  horizon, go=None, stop=None) -> tuple[float | None, str | None]:
+                  horizon, go=None, stop=None, snap: Snapshot | None = None
+                  ) -> tuple[float | None, str | None]:
     """First time [s] an ego box along the path overlaps an actor's box forecast at constant
     speed and yaw rate (pedestrians at least ped_min_size square, walking ones at least at
-    ped_min_speed; a vehicle braking harder than brake_min brakes on at that rate). go, stop:
-    see ego_boxes."""
+    ped_min_speed; a vehicle braking harder than brake_min brakes on at that rate). With the
+    snapshot's map, a car driving along a junction's connector, or signalling a turn, is
+    forecast along its lanes (follow_lane): a turn under way bends on faster than its yaw rate
+    now (a car entering a right turn, forecast on its present yaw rate, runs into the ego
+    waiting beside its exit), and a signalled one bends where its lane does; its box keeps its
+    length (lengthened, its corners cut outside the arc it follows).
+    go, stop: see ego_boxes."""
     if acts.n == 0:
         return None, None
     t, eb = ego_boxes(cfg, plan, path, s_e, v, horizon, go, stop)
@@ -242,6 +278,16 @@ def first_overlap(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, ego, path, s
                       -cfg.forecast_brake_min for i in idx])
     A = np.where(brake, [acts.states[i].accel_along for i in idx], 0.0)
     Pt, Ht = ctrv(acts.pos[idx], acts.yaw[idx], V, acts.yaw_rate[idx], t, A)  # Shape: (N, T, 2)
+    if snap is not None:
+        for r, i in enumerate(idx):
+            a = acts.states[i]
+            if a.kind in VEHICLE_KINDS and a.speed >= 0.05 and a.lane is not None and \
+                    (snap.road.lane(a.lane).junction >= 0 or a.blinker) and \
+                    on_lane(snap.road, a) is not None:
+                p, _ = follow_lane(snap, a, t, float(A[r]))
+                Pt[r] = p
+                Ht[r] = headings(p, a.heading)
+                L[r] = a.length  # on its lane's arc a lengthened box cuts outside the curve
     # Bounding circles first: only pairs that can touch get the box test.
     ec = eb.mean(-2)  # Shape: (T, 2)
     r_e = 0.5 * np.hypot(*(eb[0, 0] - eb[0, 2]))
@@ -258,6 +304,23 @@ def first_overlap(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, ego, path, s
     ti = np.nonzero(hit.any(0))[0][0]
     who = idx[np.nonzero(hit[:, ti])[0][0]]
     return float(t[ti]), f"{acts.kind[who]}:{acts.id[who]}"
+
+
+def headings(pts: np.ndarray, fallback: float) -> np.ndarray:
+    """Headings [rad] (T,) of a trajectory of positions (T, 2), from its central differences
+    (the tangent at each position: a step's own heading turns half the step's angle ahead of it
+    on an arc); where it does not move, the last heading (fallback at its start)."""
+    if len(pts) < 2:
+        return np.full(len(pts), float(fallback))
+    d = np.gradient(np.asarray(pts, dtype=float), axis=0)
+    moving = np.linalg.norm(d, axis=1) > 1e-3
+    h = np.full(len(pts), float(fallback))
+    last = float(fallback)
+    for k in range(len(pts)):
+        if moving[k]:
+            last = float(np.arctan2(d[k, 1], d[k, 0]))
+        h[k] = last
+    return h
 
 
 def stop_speed(room: float, decel: float, reaction: float) -> float:

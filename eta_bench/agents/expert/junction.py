@@ -8,9 +8,9 @@ import numpy as np
 
 from eta_bench.agents.expert.config import EGO_L, EGO_W, VEHICLE_KINDS, WALKER_KINDS, ExpertConfig
 from eta_bench.agents.expert.forecast import (actors_near, along_lanes, corners, ctrv, follow_lane,
-                                             red_line_gap)
+                                             headings, red_line_gap)
 from eta_bench.agents.expert.route import RoutePlan
-from eta_bench.agents.expert.speed import leaders, time_to_leave
+from eta_bench.agents.expert.speed import idm, leaders, time_to_leave
 from eta_bench.sim import roads
 from eta_bench.sim.snapshot import ActorState, Snapshot
 
@@ -95,21 +95,6 @@ def green_for_ego(plan: RoutePlan, snap: Snapshot, s_in: float) -> bool:
     return True
 
 
-def headings(pts: np.ndarray, fallback: float) -> np.ndarray:
-    """Headings [rad] (T,) of a trajectory of positions (T, 2), from its steps; where it does
-    not move, the last heading (fallback at its start)."""
-    d = np.diff(pts, axis=0)
-    moving = np.linalg.norm(d, axis=1) > 1e-3
-    h = np.full(len(pts), float(fallback))
-    last = float(fallback)
-    for k in range(len(d)):
-        if moving[k]:
-            last = float(np.arctan2(d[k, 1], d[k, 0]))
-        h[k] = last
-    h[-1] = last
-    return h
-
-
 def circle_gap(p_a, h_a, p_b, h_b, len_b: float = EGO_L) -> np.ndarray:
     """Least distance [m] between the three circle centres of two bodies (the 3-circle model:
     at the centre and a third of the length fore and aft; the first is the ego, the second
@@ -145,6 +130,61 @@ class Conflict:
     t_brake: float = 0.0  # [s] from now: when it would brake for the ego
 
 
+def leader_tracks(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e: float,
+                  v: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Route s [m] of the rear of the nearest leader on the ego's path (speed.leaders) and its
+    speed along the path [m/s] at times t (T,), or None without one: a leader heading the
+    ego's way at constant speed; one crossing the path stands where it is until its box has
+    left the path's band at its speed across it, CROSS_CLEAR later (inf after)."""
+    acts = actors_near(snap, snap.ego.position, cfg.junction_actor_range)
+    band = EGO_W / 2 + cfg.idm_lateral_margin
+    best_s, best_v = np.full(len(t), np.inf), np.zeros(len(t))
+    found = False
+    for gap, vl, i, _ in leaders(cfg, plan, acts, path, s_e, v, snap):
+        found = True
+        rear = s_e + EGO_L / 2 + gap
+        k = plan.index(rear)
+        u = np.array([np.cos(acts.yaw[i]), np.sin(acts.yaw[i])])
+        if float(u @ plan.fwd[k]) > np.cos(np.pi / 4):
+            ls, lv = rear + max(vl, 0.0) * t, np.full(len(t), max(vl, 0.0))
+        else:
+            cor = corners(acts.pos[i:i + 1], acts.yaw[i:i + 1], acts.len[i:i + 1],
+                          acts.wid[i:i + 1])
+            _, lat, _ = plan.project(cor, path, s_e, back=2.0, fwd=cfg.idm_leader_range)
+            t_clear = time_to_leave(lat[0], float(acts.v[i] * (u @ plan.right[k])), band, 0.3)
+            ls, lv = np.where(t < t_clear + CROSS_CLEAR, rear, np.inf), np.zeros(len(t))
+        nearer = ls < best_s
+        best_s, best_v = np.where(nearer, ls, best_s), np.where(nearer, lv, best_v)
+    return (best_s, best_v) if found else None
+
+
+def go_profile(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e: float, v: float,
+               v_max: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Route s [m] and speed [m/s] (T,) of the ego setting off across a junction: it speeds up
+    at go_acc to v_max from s_e at v, behind the leaders on its path (leader_tracks) as the
+    speed layer follows them (IDM at s0_vehicle, t_vehicle), never into one. t: evenly spaced
+    times [s] from 0."""
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.25
+    lead = leader_tracks(cfg, plan, snap, path, s_e, v, t)
+    ss, vv = np.empty(len(t)), np.empty(len(t))
+    s_cur, v_cur = s_e, max(float(v), 0.0)
+    for k in range(len(t)):
+        if k:
+            a = cfg.junction_go_acc
+            if lead is not None and np.isfinite(lead[0][k - 1]):
+                gap = lead[0][k - 1] - (s_cur + EGO_L / 2)
+                a = min(a, idm(cfg, v_cur, v_max, gap, float(lead[1][k - 1]),
+                               cfg.idm_s0_vehicle, cfg.idm_t_vehicle))
+            v_new = float(np.clip(v_cur + a * dt, 0.0, max(v_max, v_cur)))
+            s_new = s_cur + 0.5 * (v_cur + v_new) * dt
+            if lead is not None and s_new + EGO_L / 2 > lead[0][k]:
+                s_new = max(min(s_new, float(lead[0][k]) - EGO_L / 2), s_cur)
+                v_new = (s_new - s_cur) / dt
+            s_cur, v_cur = s_new, v_new
+        ss[k], vv[k] = s_cur, v_cur
+    return ss, vv
+
+
 def _candidates(cfg: ExpertConfig, snap: Snapshot) -> list:
     ego = snap.ego
     R = cfg.junction_actor_range
@@ -175,31 +215,7 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
     so, can slow to the ego's speed at yield_decel keeping MERGE_GAP."""
     dt = 0.25
     t = np.arange(0.0, cfg.junction_horizon + 1e-9, dt)
-    vv = np.minimum(np.maximum(v, 0.0) + cfg.junction_go_acc * t, max(v0, 1.0))
-    ss = s_e + np.concatenate([[0.0], np.cumsum(0.5 * (vv[1:] + vv[:-1]) * dt)])
-    # A leader on the path bounds the speed-up: the ego stays its standstill gap behind it, a
-    # leader heading its way at constant speed, one crossing the path until its box has left
-    # the path's band at its speed across it, CROSS_CLEAR later (the speed layer follows it
-    # until then, speed.leaders).
-    acts = actors_near(snap, snap.ego.position, cfg.junction_actor_range)
-    band = EGO_W / 2 + cfg.idm_lateral_margin
-    caps = []
-    for gap, vl, i, _ in leaders(cfg, plan, acts, path, s_e, v):
-        k = plan.index(s_e + EGO_L / 2 + gap)
-        u = np.array([np.cos(acts.yaw[i]), np.sin(acts.yaw[i])])
-        hold = s_e + gap - cfg.idm_s0_vehicle
-        if float(u @ plan.fwd[k]) > np.cos(np.pi / 4):
-            caps.append(hold + max(vl, 0.0) * t)
-            continue
-        cor = corners(acts.pos[i:i + 1], acts.yaw[i:i + 1], acts.len[i:i + 1], acts.wid[i:i + 1])
-        _, lat, _ = plan.project(cor, path, s_e, back=2.0, fwd=cfg.idm_leader_range)
-        t_clear = time_to_leave(lat[0], float(acts.v[i] * (u @ plan.right[k])), band, 0.3)
-        caps.append(np.where(t < t_clear + CROSS_CLEAR, hold, np.inf))
-    if caps:
-        cap = np.min(caps, axis=0)
-        ss = np.maximum(np.minimum(ss, cap), s_e)
-        ss = np.maximum.accumulate(ss)
-        vv = np.gradient(ss, dt)
+    ss, vv = go_profile(cfg, plan, snap, path, s_e, v, max(v0, 1.0), t)
     mask = ss <= s_out + 12.0
     if not mask.any():
         return []
@@ -293,15 +309,16 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
 
 def car_paths(snap: Snapshot, a: ActorState, t: np.ndarray) -> list[tuple[np.ndarray, tuple]]:
     """Where a car may drive at its present speed: along its lane and the likeliest successors
-    (forecast.follow_lane) and, on a lane that ends in a junction, along each other connector
+    (forecast.follow_lane) and, on a lane that ends in a junction and without a turn signal
+    (a signalled turn is its path), along each other connector
     it may take (braking at TURN_DECEL from now, it can take its arc at TURN_LAT_ACC) and the
     lane that follows it; on every path it stops at a red line it is taken to stop at
     (forecast.red_line_gap). Returns (positions (T, 2), lanes) per path."""
     op, lanes = follow_lane(snap, a, t)
     lanes = tuple(tuple(li) for li in lanes if li is not None)
     out = [(op, lanes)]
-    if len(lanes) < 2 or a.speed < 0.05:
-        return out
+    if len(lanes) < 2 or a.speed < 0.05 or a.blinker:
+        return out  # a car signalling a turn takes the connector it signals (follow_lane)
     road = snap.road
     first = road.lane(lanes[0])
     s0, _ = first.local_coordinates(a.position)
@@ -404,23 +421,24 @@ def _gate_times(cfg: ExpertConfig) -> np.ndarray:
 
 
 def own_clearance(cfg: ExpertConfig, snap: Snapshot, cars=None) -> float:
-    """Least distance [m] of the ego's box, as it stands, to the swept body of a moving car
-    crossing its path (the car's lane ahead at its width, from its rear on); inf where none.
-    cars: _moving_cars, where the caller has them."""
+    """Least gap [m] of the ego's box, as it stands, to the boxes of a moving car crossing its
+    path swept along its forecast (from where it is on); inf where none. A sweep the ego's box
+    is in already is that car's to give way in: it does not count. cars: _moving_cars, where
+    the caller has them."""
     e = snap.ego
-    grid = corners_grid(e.position, np.asarray(e.heading))
     best = np.inf
     for a, op in cars if cars is not None else _moving_cars(cfg, snap, _gate_times(cfg)):
-        rear = a.position - 0.5 * a.length * np.array([np.cos(a.heading), np.sin(a.heading)])
-        d = _polyline_distance(grid, np.vstack([rear[None], op])).min() - a.width / 2
-        best = min(best, float(d))
+        d = float(swept_gap(e.position[None], np.array([e.heading]), op,
+                            headings(op, a.heading), a.length, a.width)[0])
+        if d > 0.0:
+            best = min(best, d)
     return best
 
 
-def corners_grid(p: np.ndarray, h) -> np.ndarray:
-    """A 7 x 3 grid over the ego's box at positions p (..., 2), headings h (...), corners
-    included. Shape: (..., 21, 2)."""
-    u, w = np.meshgrid(np.linspace(-0.5, 0.5, 7) * EGO_L, np.linspace(-0.5, 0.5, 3) * EGO_W,
+def corners_grid(p: np.ndarray, h, length: float = EGO_L, width: float = EGO_W) -> np.ndarray:
+    """A 7 x 3 grid over a box (the ego's unless length, width [m]) at positions p (..., 2),
+    headings h (...), corners included. Shape: (..., 21, 2)."""
+    u, w = np.meshgrid(np.linspace(-0.5, 0.5, 7) * length, np.linspace(-0.5, 0.5, 3) * width,
                        indexing="ij")
     u, w = u.ravel(), w.ravel()
     p = np.asarray(p, dtype=float)
@@ -428,22 +446,44 @@ def corners_grid(p: np.ndarray, h) -> np.ndarray:
     return np.stack([p[..., 0:1] + u * c - w * s, p[..., 1:2] + u * s + w * c], -1)
 
 
+def _box_distance(pts: np.ndarray, c: np.ndarray, h: np.ndarray, length: float,
+                  width: float) -> np.ndarray:
+    """Distance [m] of points (..., N, 2) to boxes centred at c (M, 2), heading h (M,):
+    (..., N, M), 0 inside."""
+    f = np.stack([np.cos(h), np.sin(h)], -1)  # Shape: (M, 2)
+    n = np.stack([-f[:, 1], f[:, 0]], -1)
+    rel = pts[..., :, None, :] - c  # Shape: (..., N, M, 2)
+    du = np.maximum(np.abs(np.einsum("...mj,mj->...m", rel, f)) - length / 2, 0.0)
+    dw = np.maximum(np.abs(np.einsum("...mj,mj->...m", rel, n)) - width / 2, 0.0)
+    return np.hypot(du, dw)
+
+
+def swept_gap(ep: np.ndarray, eh: np.ndarray, op: np.ndarray, oh: np.ndarray, length: float,
+              width: float) -> np.ndarray:
+    """Least gap [m] (S,) between the ego's box at each of S poses (ep (S, 2), eh (S,)) and a
+    car's box (length, width) swept along poses op (T, 2), oh (T,): each box's 7 x 3 grid
+    against the other box. On a tight arc a car's box corners sweep outside its lane's band."""
+    d1 = _box_distance(corners_grid(ep, eh), op, oh, length, width).min(axis=(-2, -1))
+    car = corners_grid(op, oh, length, width).reshape(-1, 2)  # Shape: (T * 21, 2)
+    d2 = _box_distance(car, ep, eh, EGO_L, EGO_W).min(axis=0)
+    return np.minimum(d1, d2)
+
+
 def nose_s(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_from: float,
            s_to: float, cars=None) -> float | None:
     """Route s [m] of the ego's centre up to which it may edge into the junction: its box stays
-    nose_clear clear of the swept body of every moving car crossing its path (the car's lane
-    ahead at its width); None where no car crosses it between s_from and s_to. cars:
+    nose_clear clear of the boxes of every moving car crossing its path swept along its
+    forecast (swept_gap); None where no car crosses it between s_from and s_to. cars:
     _moving_cars, where the caller has them."""
     ss = np.arange(s_from, s_to + 1e-9, 0.25)
     if len(ss) < 2:
         return None
     ep = plan.points(path, ss)
     eh = headings(plan.points(path, np.append(ss, ss[-1] + 1.0)), 0.0)[:-1]
-    grid = corners_grid(ep, eh)  # Shape: (S, 21, 2)
     best = None
     for a, op in cars if cars is not None else _moving_cars(cfg, snap, _gate_times(cfg)):
-        dist = _polyline_distance(grid.reshape(-1, 2), op).reshape(len(ss), -1).min(axis=1)
-        inside = np.nonzero(dist < a.width / 2 + cfg.junction_nose_clear)[0]
+        dist = swept_gap(ep, eh, op, headings(op, a.heading), a.length, a.width)
+        inside = np.nonzero(dist < cfg.junction_nose_clear)[0]
         if not len(inside) or inside[0] == 0:
             continue
         s_n = float(ss[inside[0] - 1])
@@ -506,9 +546,13 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
         if not conf:
             continue
         nose, cars = None, None
-        edging = all(c.actor.kind in VEHICLE_KINDS and not c.merge for c in conf)
+        edging = all(c.actor.kind in VEHICLE_KINDS for c in conf)
         if edging:
-            cars = list(_moving_cars(cfg, snap, _gate_times(cfg)))
+            t_g = _gate_times(cfg)
+            cars = list(_moving_cars(cfg, snap, t_g))
+            # A car joining the ego's exit is edged against on each path it may take there.
+            cars += [(c.actor, op) for c in conf if c.merge
+                     for op, _ in car_paths(snap, c.actor, t_g)[1:]]
             nose = nose_s(cfg, plan, snap, path, max(s_e, stop_s - EGO_L / 2), g.s_out, cars)
         if nose is not None:
             stop_s = max(stop_s, nose + EGO_L / 2)

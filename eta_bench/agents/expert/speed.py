@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from eta_bench.agents.expert.config import EGO_L, EGO_W, WALKER_KINDS, ExpertConfig
-from eta_bench.agents.expert.forecast import Actors, corners, stop_speed
+from eta_bench.agents.expert.config import EGO_L, EGO_W, VEHICLE_KINDS, WALKER_KINDS, ExpertConfig
+from eta_bench.agents.expert.forecast import Actors, corners, follow_lane, on_lane, stop_speed
 from eta_bench.agents.expert.route import RoutePlan
 from eta_bench.sim.snapshot import Snapshot
 
@@ -14,6 +14,7 @@ STOP_HOLD = 1.3  # [s] standing this long at the line serves a stop sign (Bench2
 REAR_MARGIN = 0.3  # [m] an ego stopping for a light its front has passed keeps its rear this short of the line
 REAR_DECEL = 4.5  # [m/s2] hardest braking to keep the rear short of a red light's line
 CROSS_MARGIN = 0.5  # [s] a crossing walker off the path this long before the ego arrives does not lead
+LEAD_LOOK = 1.0  # [s] a leader turning on a junction's connector: its speed along the path over this
 
 
 def idm(cfg: ExpertConfig, v: float, v0: float, gap: float, v_lead: float, s0: float,
@@ -63,11 +64,16 @@ def time_to_leave(lat: np.ndarray, v_lat: float, band: float, min_speed: float) 
     return float(room / abs(v_lat))
 
 
-def leaders(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, path, s_e, v: float = 0.0) -> list:
+def leaders(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, path, s_e, v: float = 0.0,
+            snap: Snapshot | None = None) -> list:
     """(bumper gap [m], speed along the path [m/s], actor index, static) of actors on the
     planned path ahead (within half a lane of it). A walker crossing the path that, at its
     speed, has left it CROSS_MARGIN before the ego's front gets there at the ego's speed does
-    not lead: it is the forecasts' business."""
+    not lead: it is the forecasts' business. With the snapshot's map, a car driving along a
+    junction's connector moves along the path as fast as its forecast along its lane
+    (forecast.follow_lane) moves on it over LEAD_LOOK, if faster than its velocity's share
+    along the path now: a car turning into the ego's exit ahead of it pulls away along it,
+    though it still heads across the path."""
     if acts.n == 0:
         return []
     cor = corners(acts.pos, acts.yaw, acts.len, acts.wid)
@@ -85,8 +91,16 @@ def leaders(cfg: ExpertConfig, plan: RoutePlan, acts: Actors, path, s_e, v: floa
             v_lat = float(np.dot(vel, plan.right[k]))
             if time_to_leave(lat[i], v_lat, band, 0.5) + CROSS_MARGIN < gap / v:
                 continue
-        out.append((gap, float(np.dot(vel, plan.fwd[k])), int(i),
-                    bool(acts.static[i])))
+        v_along = float(np.dot(vel, plan.fwd[k]))
+        a = acts.states[i]
+        if snap is not None and a.kind in VEHICLE_KINDS and a.speed >= 0.05 and \
+                a.lane is not None and snap.road.lane(a.lane).junction >= 0 and \
+                on_lane(snap.road, a) is not None:
+            p, _ = follow_lane(snap, a, np.array([0.0, LEAD_LOOK]))
+            s_p, l_p, _ = plan.project(p, path, s_e, back=2.0, fwd=cfg.idm_leader_range)
+            if abs(l_p[1]) < band + acts.wid[i] / 2:
+                v_along = max(v_along, float(s_p[1] - s_p[0]) / LEAD_LOOK)
+        out.append((gap, v_along, int(i), bool(acts.static[i])))
     return out
 
 

@@ -111,6 +111,15 @@ def test_left_turn_across_a_flow_completes():
     assert not _kinds(env)
 
 
+def test_left_turn_into_a_flow_completes():
+    """Turning left into the road an oncoming flow turns right into (it signals its turn), the
+    ego edges in by its own box until a car of the flow gives way to it, then merges in front of
+    it: the route completes without an incident."""
+    env, _ = _drive("NonSignalizedJunctionLeftTurnEnterFlow", {}, seed=1)
+    assert env.monitor.termination.value == "reached"
+    assert not _kinds(env)
+
+
 def test_lane_changes_through_dense_traffic():
     env, _ = _drive("HighwayExit", {})
     assert env.monitor.termination.value == "reached"

@@ -177,3 +177,17 @@ def test_kerb_hazards_by_where_a_walker_stands_and_how_it_faces(cfg):
         assert bool(out) == flagged, name
         if flagged:
             assert abs(out[0][0] - plan.s[k]) < 3.0, name
+
+
+def test_headings_of_a_trajectory_are_its_tangents():
+    """Central differences: on an arc each position's heading is the tangent there (a step's
+    own heading turns half the step's angle ahead); where it stands, the last heading."""
+    phi = np.arange(0.0, 1.6, 0.4)
+    pts = 5.0 * np.stack([np.cos(phi), np.sin(phi)], 1)
+    h = fc.headings(pts, 0.0)
+    tangent = phi + np.pi / 2
+    assert np.allclose(h[1:-1], tangent[1:-1], atol=1e-9)
+    assert np.all(np.abs(h[[0, -1]] - tangent[[0, -1]]) < 0.21)  # one-sided at the ends
+    still = fc.headings(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0]]), 0.3)
+    assert np.allclose(still, [0.0, 0.0, 0.0, 0.0])
+    assert np.allclose(fc.headings(np.zeros((3, 2)), 0.3), 0.3)

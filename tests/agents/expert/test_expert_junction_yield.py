@@ -254,3 +254,22 @@ def test_a_car_crossing_the_path_ahead_holds_the_ego_until_it_has_crossed(cfg):
     found = {x.actor.actor_id: x for x in
              jc.conflicts(cfg, plan, busy, plan.base, s_e, 0.0, 6.0, gate.s_out)}
     assert not found[car.actor_id].yields
+
+
+def test_a_box_swept_along_a_tight_arc_reaches_outside_its_lane_band():
+    """A 5 x 2 m car turning on a 5.25 m arc: its box corners sweep about 0.48 m outside the band
+    +- 1 m of its centre path. An ego box 0.6 m outside that band, facing the arc's centre, is
+    0.6 m from the band but only about 0.12 m from the swept boxes; 3 m out, the two agree."""
+    R, L, W = 5.25, 5.0, 2.0
+    phi = np.linspace(0.0, np.pi / 2, 40)
+    op = R * np.stack([np.cos(phi), np.sin(phi)], 1)
+    oh = phi + np.pi / 2
+    mid = np.pi / 4
+    out = np.array([np.cos(mid), np.sin(mid)])
+    bulge = np.hypot(R + W / 2, L / 2) - (R + W / 2)
+    for beyond, want in ((0.6, 0.6 - bulge), (3.0, 3.0 - bulge)):
+        centre = (R + W / 2 + beyond + EGO_L / 2) * out
+        gap = jc.swept_gap(centre[None], np.array([mid + np.pi]), op, oh, L, W)[0]
+        band = jc._polyline_distance(jc.corners_grid(centre, np.array(mid + np.pi)), op).min() - W / 2
+        assert band == pytest.approx(beyond, abs=0.02)
+        assert gap == pytest.approx(want, abs=0.05)
