@@ -561,10 +561,15 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
         # edges on while its own box is still nose_clear clear of them (each tick anew), its
         # stop point ahead by the clearance left over EDGE_RATE (the corner of a turning box
         # nears a lane it crosses up to that fast per metre on).
-        if edging and front >= stop_s - 1.0:
+        # Standing short of its stop point (the box forecast holds a box whose nose would reach
+        # into the crossing lane there, as on a tight right turn), it edges on the same way,
+        # up to that stop point.
+        near = front >= stop_s - 1.0
+        if edging and (near or v < STANDING):
             room = own_clearance(cfg, snap, cars) - cfg.junction_nose_clear
             if 0.05 < room < np.inf:
-                stop_s = max(stop_s, front + cfg.idm_s0_gate + min(room / EDGE_RATE, NOSE_STEP))
+                step = front + cfg.idm_s0_gate + min(room / EDGE_RATE, NOSE_STEP)
+                stop_s = max(stop_s, step) if near else min(stop_s, step)
                 g.edging = True
         if front > stop_s + 0.5:
             if v < STANDING:
