@@ -94,6 +94,11 @@ class LaneGeometry:
             h = self.heading_at(s)
         return p + lateral * np.array([-np.sin(h), np.cos(h)])
 
+    @property
+    def turn(self) -> float:
+        """Heading change [rad] from its start to its end (CARLA frame: > 0 turns right)."""
+        return float((self.headings[-1] - self.headings[0] + np.pi) % (2 * np.pi) - np.pi)
+
     def heading_at(self, s: float) -> float:
         k = int(np.searchsorted(self.s, s, side="right")) - 1
         return float(self.headings[min(max(k, 0), len(self.s) - 2)])
@@ -340,8 +345,7 @@ class SnapshotBuilder:
                 return 0
             s0 = float(ln.local_coordinates(car.position)[0]) if k == 0 else 0.0
             if ln.junction >= 0:
-                turn = (ln.headings[-1] - ln.headings[0] + np.pi) % (2 * np.pi) - np.pi
-                return int(np.sign(turn)) if abs(turn) >= BLINK_TURN else 0
+                return int(np.sign(ln.turn)) if abs(ln.turn) >= BLINK_TURN else 0
             offset += ln.length - s0
             if offset > BLINK_DIST:
                 return 0

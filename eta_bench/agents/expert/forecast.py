@@ -96,12 +96,6 @@ def ctrv(pos, yaw, v, yaw_rate, t, acc=None) -> tuple[np.ndarray, np.ndarray]:
     return pos[:, None, :] + np.stack([dx, dy], -1), h
 
 
-def turn_of(road: RoadMap, lane) -> float:
-    """Heading change [rad] along a lane (CARLA frame: > 0 turns right)."""
-    h = road.lane(lane).headings
-    return float((h[-1] - h[0] + np.pi) % (2 * np.pi) - np.pi)
-
-
 def lane_sequence(road: RoadMap, lane, depth: int = 3, blinker: int = 0) -> list:
     """The lane and the lanes it most likely leads into: at each end the successor that keeps
     the heading best, or, for a car signalling a turn (blinker: +1 right, -1 left), the
@@ -114,9 +108,9 @@ def lane_sequence(road: RoadMap, lane, depth: int = 3, blinker: int = 0) -> list
             break
         h_end = ln.headings[-1]
         turns = [li for li in ln.successors if road.lane(li).junction >= 0 and
-                 blinker * turn_of(road, li) >= BLINK_TURN]
+                 blinker * road.lane(li).turn >= BLINK_TURN]
         if turns and ln.junction < 0:
-            seq.append(tuple(max(turns, key=lambda li: blinker * turn_of(road, li))))
+            seq.append(tuple(max(turns, key=lambda li: blinker * road.lane(li).turn)))
             continue
         best = min(ln.successors, key=lambda li: abs(
             (road.lane(li).headings[0] - h_end + np.pi) % (2 * np.pi) - np.pi)

@@ -491,16 +491,6 @@ def nose_s(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_from: flo
     return best
 
 
-def _polyline_distance(pts: np.ndarray, line: np.ndarray) -> np.ndarray:
-    """Least distance [m] of each point (N, 2) to a polyline (K, 2)."""
-    a, b = line[:-1], line[1:]
-    d = b - a
-    L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
-    u = np.clip(np.einsum("nkj,kj->nk", pts[:, None, :] - a[None], d) / L2, 0.0, 1.0)
-    q = a[None] + u[..., None] * d[None]
-    return np.linalg.norm(pts[:, None, :] - q, axis=-1).min(axis=1)
-
-
 def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[Gate],
                 stops_pending, path, s_e, v, v0) -> list[tuple[float, str]]:
     """Stop points (route s of the ego's front [m], cause) of the junctions the ego must yield
@@ -561,11 +551,11 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
         # edges on while its own box is still nose_clear clear of them (each tick anew), its
         # stop point ahead by the clearance left over EDGE_RATE (the corner of a turning box
         # nears a lane it crosses up to that fast per metre on).
-        # Standing short of its stop point (the box forecast holds a box whose nose would reach
-        # into the crossing lane there, as on a tight right turn), it edges on the same way,
-        # up to that stop point.
+        # Standing short of a static stop point that no nose point bounds (the box forecast
+        # holds a box whose nose would reach into the crossing lane there, as on a tight right
+        # turn), it edges on the same way, up to that stop point.
         near = front >= stop_s - 1.0
-        if edging and (near or v < STANDING):
+        if edging and (near or (v < STANDING and nose is None)):
             room = own_clearance(cfg, snap, cars) - cfg.junction_nose_clear
             if 0.05 < room < np.inf:
                 step = front + cfg.idm_s0_gate + min(room / EDGE_RATE, NOSE_STEP)

@@ -120,6 +120,16 @@ def test_left_turn_into_a_flow_completes():
     assert not _kinds(env)
 
 
+def test_right_turn_into_a_flow_completes():
+    """Turning right into a flow from the left: held by the box forecast short of its stop point
+    (its nose would reach into the flow's lane there), the ego edges in by its own box from
+    where it stands until a car of the flow gives way to it, then merges: the route completes
+    without an incident."""
+    env, _ = _drive("SignalizedJunctionRightTurn", {}, seed=3)
+    assert env.monitor.termination.value == "reached"
+    assert not _kinds(env)
+
+
 def test_lane_changes_through_dense_traffic():
     env, _ = _drive("HighwayExit", {})
     assert env.monitor.termination.value == "reached"

@@ -15,6 +15,16 @@ from eta_bench.agents.expert.config import EGO_L, EGO_W
 from eta_bench.agents.expert.route import RoutePlan
 
 
+def _polyline_distance(pts: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Least distance [m] of each point (N, 2) to a polyline (K, 2)."""
+    a, b = line[:-1], line[1:]
+    d = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
+    u = np.clip(np.einsum("nkj,kj->nk", pts[:, None, :] - a[None], d) / L2, 0.0, 1.0)
+    q = a[None] + u[..., None] * d[None]
+    return np.linalg.norm(pts[:, None, :] - q, axis=-1).min(axis=1)
+
+
 def _setup(cfg):
     """A left turn at a plain four-way crossing, no traffic; the oncoming approach lane."""
     snap = snapshot_of("VanillaNonSignalizedTurn", {"turn": "left"})
@@ -98,7 +108,7 @@ def test_the_waiting_ego_edges_in_clear_of_the_crossing_cars(cfg):
         k = plan.index(s_c)
         h = np.arctan2(plan.fwd[k, 1], plan.fwd[k, 0])
         box = fc.corners(plan.base[k], h, EGO_L, EGO_W)
-        return jc._polyline_distance(box, body).min() - 1.9 / 2
+        return _polyline_distance(box, body).min() - 1.9 / 2
 
     assert clearance(stop - EGO_L / 2) >= cfg.junction_nose_clear - 0.3
     assert clearance(stop - EGO_L / 2 + 1.5) < cfg.junction_nose_clear
@@ -270,6 +280,6 @@ def test_a_box_swept_along_a_tight_arc_reaches_outside_its_lane_band():
     for beyond, want in ((0.6, 0.6 - bulge), (3.0, 3.0 - bulge)):
         centre = (R + W / 2 + beyond + EGO_L / 2) * out
         gap = jc.swept_gap(centre[None], np.array([mid + np.pi]), op, oh, L, W)[0]
-        band = jc._polyline_distance(jc.corners_grid(centre, np.array(mid + np.pi)), op).min() - W / 2
+        band = _polyline_distance(jc.corners_grid(centre, np.array(mid + np.pi)), op).min() - W / 2
         assert band == pytest.approx(beyond, abs=0.02)
         assert gap == pytest.approx(want, abs=0.05)
