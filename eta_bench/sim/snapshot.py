@@ -30,8 +30,7 @@ class ActorState:
     """One actor as it is now. Box centre (x, y) [m], heading [rad] (CARLA frame: y right of x,
     clockwise), length and width [m]; velocity and acceleration [m/s], [m/s2] in the world frame;
     yaw rate [rad/s]; the lane it is on (None off the lanes); brake lights on while decelerating;
-    the turn signal of a car whose path turns at a junction within BLINK_DIST (as CARLA's
-    traffic sets its vehicles' blinkers)."""
+    the turn signal of a car whose path turns at a junction within BLINK_DIST."""
 
     actor_id: int
     kind: str  # vehicle | emergency | pedestrian | bicycle | parked | cone | accident | debris | door | ego
