@@ -39,12 +39,17 @@ class Controller:
     def lateral(self, plan: RoutePlan, path: np.ndarray, pose: np.ndarray, s_e: float,
                 v: float) -> float:
         """Pure pursuit on the path. Pure pursuit cuts a curve of radius R by about
-        R - sqrt(R^2 - ld^2): it aims at the circle of radius sqrt(R^2 + ld^2) instead, so that
-        the car drives the planned path."""
+        R - sqrt(R^2 - ld^2): on a curve it aims at the circle of radius sqrt(R^2 + ld^2)
+        instead, so that the car drives the planned path. The correction holds where the car
+        and its look-ahead point are both on the curve; with only the point on it (a curve's
+        start) it would steer the car out of the turn before it begins, so it takes the gentler
+        of the two curvatures and none where they bend opposite ways."""
         cfg = self.cfg
         ld = pp.lookahead(v) + cfg.control_lookahead_extra
         tgt = pp.point_ahead(path, plan.s, s_e, ld)
-        kt = float(np.interp(s_e + ld, plan.s, plan.kappa))
+        k_ego = float(np.interp(s_e, plan.s, plan.kappa))
+        k_tgt = float(np.interp(s_e + ld, plan.s, plan.kappa))
+        kt = float(np.sign(k_tgt) * min(abs(k_ego), abs(k_tgt))) if k_ego * k_tgt > 0 else 0.0
         if abs(kt) > 1e-3:
             R = 1.0 / abs(kt)
             tgt = tgt - np.sign(kt) * plan.right[plan.index(s_e + ld)] * (np.sqrt(R * R + ld * ld) - R)

@@ -46,3 +46,24 @@ def test_pursuit_steers_towards_the_path(cfg):
         c.lateral(plan, plan.base, pose, s_e, 8.0)
     assert abs(c.steer_cmd) < 1e-6
     assert c.controls().shape == (2,)
+
+
+def test_pursuit_does_not_steer_out_of_a_turn_before_it(cfg):
+    """On the straight before a tight junction turn, the look-ahead point already lies on the
+    arc; the curve correction (meant for a car on the curve) must not push that point out of
+    the turn, which steered the car 0.85 m towards the oncoming lane before its right turn."""
+    snap = snapshot_of("NonSignalizedJunctionRightTurn")
+    plan = RoutePlan(cfg, snap)
+    curved = np.flatnonzero(np.abs(plan.kappa) > 0.1)
+    assert curved.size, "the route has no junction turn"
+    s_arc = float(plan.s[curved[0]])
+    turn = np.sign(plan.kappa[curved[0]])
+    for before in (1.0, 2.0, 3.0):
+        s_e = s_arc - before
+        i = plan.index(s_e)
+        t = plan.base[min(i + 1, plan.P - 1)] - plan.base[max(i - 1, 0)]
+        pose = np.array([*plan.base[i], np.arctan2(t[1], t[0])])
+        c = Controller(cfg)
+        for _ in range(40):
+            c.lateral(plan, plan.base, pose, float(plan.s[i]), 5.6)
+        assert c.steer_cmd * turn > -1e-6, (before, c.steer_cmd)
