@@ -50,6 +50,8 @@ YIELD_MARGIN = 0.3  # [m] a crossing car's box within the two half widths + this
 YIELD_DECEL = 6.0  # [m/s2] a car that would need harder braking to stop short goes on
 YIELD_PASS_SPEED = 3.0  # [m/s] above it, a car that cannot stop short of the room goes on too
 YIELD_S0, YIELD_TAU = 2.0, 1.0  # [m], [s] bumper gap and headway kept to a crossing car
+YIELD_LOOK = 1.0  # [s] a crossing car's box counts where it will be this far ahead, too
+YIELD_LOOK_MIN_SPEED = 0.5  # [m/s] ... when it moves faster than this
 FLOW_TIME_WANTED = 0.0  # [s] a distance-form flow's car behind one of its own flow at speed
 FLOW_SLOW = 2.0  # [m/s] ... up to IDM's headway behind one this much below the flow's speed
 CROSSING = np.radians(45)  # heading difference from which a car is crossing, not leading
@@ -152,8 +154,9 @@ class _Manners(ac.TrafficCar):
     drives on once the contact's push has separated them, else one scrape blocks a junction).
 
     Giving way stands in for Traffic Manager's collision stage, which brakes for a vehicle whose
-    box lies in the path ahead: a crossing car (heading 45 degrees or more off) whose box is in
-    this car's corridor within YIELD_REACH + YIELD_REACH_RATE x speed, on a path that enters a
+    box lies in the path ahead: a crossing car (heading 45 degrees or more off) whose box, now or
+    where it will be within YIELD_LOOK at its speed, is in this car's corridor within
+    YIELD_REACH + YIELD_REACH_RATE x speed, on a path that enters a
     junction there, is a standing point to stop short of, with the room that car needs to go
     on (its box moved on its length and YIELD_S0 along its lanes: a car turning across this
     car's lane sweeps it upstream of its nose). It goes on instead where it cannot stop short
@@ -227,7 +230,8 @@ class _Manners(ac.TrafficCar):
                 continue  # behind this car: never in its path ahead
             if _heading_gap(self, other) < CROSSING:
                 continue
-            gap = path_gap(self, other, reach)
+            v_o = max(float(getattr(other, "speed", 0.0)), 0.0)
+            gap = path_gap(self, other, reach, room=_look(v_o))
             if gap is None:
                 continue
             # It stops short of the room the crossing car needs to go on (its box moved on its
@@ -243,9 +247,13 @@ class _Manners(ac.TrafficCar):
                     v * v > 2.0 * YIELD_DECEL * max(gap, 0.0) or
                     (v > YIELD_PASS_SPEED and short_of_room)):
                 continue
-            v_o = max(float(getattr(other, "speed", 0.0)), 0.0)
-            g_o = path_gap(other, self, YIELD_REACH + YIELD_REACH_RATE * v_o)
-            if g_o is not None and (g_o > gap or (g_o == gap and other.actor_id > self.actor_id)):
+            # Who is nearer their conflict: both measured with the same look ahead (the slower
+            # car's), else the car that brakes sees the other later and they take turns.
+            rt = _look(min(v, v_o))
+            mine = gap if rt == _look(v_o) else path_gap(self, other, reach, room=rt)
+            g_o = path_gap(other, self, YIELD_REACH + YIELD_REACH_RATE * v_o, room=rt)
+            if g_o is not None and mine is not None and (
+                    g_o > mine or (g_o == mine and other.actor_id > self.actor_id)):
                 continue  # this car is nearer their conflict: it goes on, the other waits
             along = float(np.dot(other.velocity, self.direction))
             if best is None or stop < best[0]:
@@ -270,6 +278,15 @@ class _Manners(ac.TrafficCar):
             if offset > reach:
                 return False
         return False
+
+
+def _look(v: float) -> float:
+    """How far on [m] a crossing car's box is tested along its path: where it will be within
+    YIELD_LOOK at its speed. Two cars turning left from opposite arms at once sweep each
+    other's arc; by their present boxes alone each found the other in its corridor only when
+    neither could stop short, and they met nose to nose (Traffic Manager tests both cars'
+    paths ahead, grown with their speeds, for the same reason)."""
+    return YIELD_LOOK * v if v > YIELD_LOOK_MIN_SPEED else 0.0
 
 
 def _heading_gap(a, b) -> float:

@@ -370,3 +370,32 @@ def test_a_car_on_its_approach_follows_one_turning_ahead_of_it_in_the_box():
     w.road._snap = None
     front, _ = w.road.neighbour_vehicles(car)
     assert front is ego
+
+
+def test_opposing_left_turns_at_the_same_time_do_not_meet_nose_to_nose():
+    """Two cars from opposite arms turning left at the same moment sweep each other's arc near
+    the box's centre; seen only by their present boxes, each found the other in its corridor
+    when neither could stop short, and they met nose to nose and pushed at each other for good
+    (bench2drive220 0104: background cars 5 and 6, the ego waiting behind them to the tick cap).
+    Each now also sees where the other's box will be, and one of them waits."""
+    lay = roads.junction(arm_length=80.0, speed_limit=10.0)
+    jn = lay.junctions[0]
+    w = World(lay, np.random.default_rng(0))
+    w.background.enabled = False
+    w.set_route(_junction_legs(lay, 1, 3))
+    w.spawn_ego()
+    cars = []
+    for k, m in ((0, 1), (2, 3)):
+        app = jn.approaches[k]
+        route = [app, jn.connectors[(k, m)], jn.exits[m]]
+        cars.append(w.add_car(app, lay.lane(app).length - 20.0, 8.0, route=route, cls=FlowCar))
+    for c in cars:
+        c.connectors = w.background.connectors
+    env = EtaEnv(RouteSpec("t", "Test", seed=0), lambda p, rng: w)
+    env.reset(seed=0)
+    touched = []
+    for _ in range(int(12.0 / DT)):
+        env.tick([-1.0, 0.0])
+        touched.append(any(c.crashed for c in cars))
+    assert not any(touched)
+    assert all(c.lane_index in (jn.exits[1], jn.exits[3]) for c in cars)  # both got through
