@@ -196,6 +196,10 @@ def _lane_coords(lane, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return sr[:, 0], sr[:, 1]
 
 
+def _u_turn(h_end: float, h_next: float) -> bool:
+    """Does a lane starting with heading h_next [rad] run back against one ending with h_end?"""
+    return abs((h_next - h_end + np.pi) % (2 * np.pi) - np.pi) > np.pi / 2
+
 class _Road(Road):
     """highway-env's road, with U-turns hidden from the connected-lane neighbour search: on a
     two-way road "b"->"a" both follows and precedes "a"->"b", so every oncoming car would take
@@ -247,15 +251,21 @@ class _Road(Road):
         _from, _to, _id = lane_index
         offsets = [(lane_index, lane, 0.0)]
         if self.neighbour_vehicles_connected_lanes:
+            # A lane that joins this one end to start but runs back along it (a two-way road
+            # whose directions share an end node) is a U-turn, not its continuation: its cars,
+            # projected on this lane, stood beside this lane's cars as leaders (an oncoming flow
+            # stopped for the ego's queue, bench2drive220 0073).
             for nxt_to, nxt in self.network.graph.get(_to, {}).items():
                 if nxt_to != _from and nxt:
                     k = min(_id, len(nxt) - 1)
-                    offsets.append(((_to, nxt_to, k), nxt[k], lane.length))
+                    if not _u_turn(lane.heading_at(lane.length), nxt[k].heading_at(0.0)):
+                        offsets.append(((_to, nxt_to, k), nxt[k], lane.length))
             for frm, to_dict in self.network.graph.items():
                 if frm != _to and to_dict.get(_from):
                     k = min(_id, len(to_dict[_from]) - 1)
                     prev = to_dict[_from][k]
-                    offsets.append(((frm, _from, k), prev, -prev.length))
+                    if not _u_turn(prev.heading_at(prev.length), lane.heading_at(0.0)):
+                        offsets.append(((frm, _from, k), prev, -prev.length))
         snap = self._snap or self._snapshot()
         actors = snap[0]
         n = len(actors)

@@ -377,3 +377,24 @@ def test_junction_traffic_does_not_lock_up_in_the_box():
                 worst = max(worst, standing[id(v)])
     assert np.max(np.abs(w.ego.position - jn.center)) > jn.radius
     assert len(through) >= 6 and worst * DT < 10.0
+
+
+def test_a_lane_that_runs_back_from_a_lane_end_holds_no_leader():
+    """The interurban road's two directions share their end node: the oncoming lane "k"->"a"
+    ends where the forward lane "a"->"j" starts. Taken for its continuation (a U-turn), a car
+    on the forward lane was the leader of an oncoming car near that end, projected beside it
+    on its lane, and the oncoming flow stopped for the ego's queue (bench2drive220 0073)."""
+    lay = roads.left_exit_road(200.0, 120.0, 20.0)
+    w = World(lay, np.random.default_rng(0))
+    w.background.enabled = False
+    w.set_route([Leg(("a", "j", 0), 10.0, 100.0)])
+    w.spawn_ego()
+    onc = lay.lane(("k", "a", 0))
+    car = w.add_car(("k", "a", 0), onc.length - 40.0, 10.0, cls=BackgroundCar)
+    w.add_car(("a", "j", 0), 30.0, 0.0, cls=BackgroundCar)  # beside it, the other way
+    w.road._snap = None
+    front, _ = w.road.neighbour_vehicles(car, car.lane_index)
+    assert front is None  # neither that car nor the ego (10 m up the forward lane)
+    ahead = w.add_car(("k", "a", 0), onc.length - 20.0, 0.0, cls=BackgroundCar)
+    w.road._snap = None
+    assert w.road.neighbour_vehicles(car, car.lane_index)[0] is ahead  # its own lane still leads

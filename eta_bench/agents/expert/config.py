@@ -70,6 +70,7 @@ class ExpertConfig:
     junction_yield_decel: float = 3.5
     junction_yield_reaction: float = 0.5
     junction_yield_margin: float = 1.0
+    junction_yield_corridor: float = 0.3
     junction_nose_clear: float = 0.5
     lane_change_follower_brake: float = 2.0
     lane_change_follower_time_gap: float = 0.8

@@ -16,6 +16,7 @@ from eta_bench.sim.snapshot import ActorState, Snapshot
 
 MERGE_GAP = 2.0  # [m] bumper gap a merge leaves the new follower at least
 STANDING = 0.3  # [m/s]
+ROLL_SPEED = 1.0  # [m/s] faster than this the ego rolls: it may go with no one to meet, is not held
 TURN_DECEL, TURN_LAT_ACC = 3.0, 4.0  # [m/s2] a car turns only where it can slow to take the arc
 CROSS_CLEAR = 0.5  # [s] a car crossing the path ahead holds the ego this long after its box left it
 NOSE_STEP = 1.0  # [m] an ego edging in by its own box keeps its stop point at most this far on
@@ -128,6 +129,7 @@ class Conflict:
     lanes: tuple = ()
     slack: float = 0.0  # [m] room it would have left standing (negative: it cannot stop so)
     t_brake: float = 0.0  # [s] from now: when it would brake for the ego
+    plain: bool = False  # a car on a plain road lane (no junction on its path): it never yields
 
 
 def leader_tracks(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e: float,
@@ -277,9 +279,19 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
             return None
         if not on_lane:
             return Conflict(a, False, False, lanes, -np.inf)
-        # It yields where, reacting yield_reaction after the ego first comes near its path and
-        # then braking at yield_decel, it meets the ego nowhere in the PET window.
-        t_enter = float(te[box][ie.min()])
+        if not any(snap.road.lane(li).junction >= 0 for li in lanes):
+            # The world's cars give way only on their way into or through a junction (see
+            # "The world"): one on a plain road lane that the ego's exit crosses drives on
+            # (InterurbanActorFlow's flow: taken to yield, it met the ego in its lane, 0075).
+            return Conflict(a, False, False, lanes, -np.inf, plain=True)
+        # It yields where, reacting yield_reaction after the ego's box first comes into its
+        # path (within the two half widths and yield_corridor of its track: where the world's
+        # cars, as Traffic Manager's, see a car in their way) and then braking at yield_decel,
+        # it meets the ego nowhere in the PET window. Near its path by the circles' margin
+        # alone, the ego standing at a flow's edge was taken for in it, and a car 62 m away
+        # for one that had begun to give way (bench2drive220 0075).
+        inside = d < (EGO_W + a.width) / 2 + cfg.junction_yield_corridor
+        t_enter = float(te[box][np.nonzero(inside)[0].min() if inside.any() else ie.min()])
         ob = braked(op, a.speed, t, t_enter + cfg.junction_yield_reaction, cfg.junction_yield_decel)
         db = circle_gap(ep[box], eh[box], ob, headings(ob, a.heading), a.length)
         near = (t[None, :] - te[box][:, None] > -before) & (t[None, :] - te[box][:, None] < after)
@@ -303,7 +315,8 @@ def conflicts(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_e, v, 
         if found:
             out.append(Conflict(a, all(c.merge for c in found), all(c.yields for c in found),
                                 tuple(dict.fromkeys(li for c in found for li in c.lanes)),
-                                min(c.slack for c in found), min(c.t_brake for c in found)))
+                                min(c.slack for c in found), min(c.t_brake for c in found),
+                                any(c.plain for c in found)))
     return out
 
 
@@ -504,7 +517,7 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
     front = s_e + EGO_L / 2
     for g in gates:
         g.hold, g.edging = None, False
-        if g.state == "go" and v > 1.0:
+        if g.state == "go" and v > ROLL_SPEED:
             g.rolling = True
         if g.state == "go" and v < STANDING and s_e < g.s_out and (
                 g.rolling or snap.time - g.went_at > GO_PATIENCE):
@@ -525,8 +538,8 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
         if g.signalised and not green_for_ego(plan, snap, g.s_in):
             continue  # lights handle it
         conf = conflicts(cfg, plan, snap, path, s_e, v, v0, g.s_out)
-        if front > g.s_in - 2.0 and all(c.yields for c in conf) and (conf or v > 1.0):
-            g.state, g.rolling, g.went_at = "go", v > 1.0, snap.time
+        if front > g.s_in - 2.0 and all(c.yields for c in conf) and (conf or v > ROLL_SPEED):
+            g.state, g.rolling, g.went_at = "go", v > ROLL_SPEED, snap.time
             g.brake_at = snap.time + min((c.t_brake for c in conf), default=0.0)
             # The yielding cars' lanes and where they may turn (a turn shows only on the connector).
             lanes = {li for c in conf for li in c.lanes}
@@ -536,7 +549,10 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
         if not conf:
             continue
         nose, cars = None, None
-        edging = all(c.actor.kind in VEHICLE_KINDS for c in conf)
+        # Not into the lane of a car that never yields: edged into a flow's lane off a junction,
+        # the ego stood where highway-env's lane test made the flow's next car stop behind it,
+        # in the ego's path across that lane (0075: the two waited for each other for good).
+        edging = all(c.actor.kind in VEHICLE_KINDS and not c.plain for c in conf)
         if edging:
             t_g = _gate_times(cfg)
             cars = list(_moving_cars(cfg, snap, t_g))
@@ -562,10 +578,13 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
                 stop_s = max(stop_s, step) if near else min(stop_s, step)
                 g.edging = True
         if front > stop_s + 0.5:
-            if v < STANDING:
-                out.append((front, "junction_yield"))  # standing in the box: stay for a gap
+            if v <= ROLL_SPEED:
+                # Standing or creeping in the box (it set off while no one came): stay for a
+                # gap. Creeping on, the box forecast braked it later in the lane of a car that
+                # came into view meanwhile (0074: flow car 27, 80 m up the lane).
+                out.append((front, "junction_yield"))
                 g.hold = front
-            continue  # already past the waiting point and moving: the box forecast guards
+            continue  # already past the waiting point and rolling: the box forecast guards
         out.append((stop_s, "junction_yield"))
         g.hold = stop_s
     return out

@@ -283,3 +283,28 @@ def test_a_box_swept_along_a_tight_arc_reaches_outside_its_lane_band():
         band = _polyline_distance(jc.corners_grid(centre, np.array(mid + np.pi)), op).min() - W / 2
         assert band == pytest.approx(beyond, abs=0.02)
         assert gap == pytest.approx(want, abs=0.05)
+
+
+def test_a_car_on_a_plain_road_lane_is_never_taken_to_yield(cfg):
+    """The world's cars give way on their way into a junction only. InterurbanActorFlow's exit
+    crosses the oncoming lane off any junction lane: a flow car there far enough to stop for
+    the ego drives on, and the ego, taking it to yield, met it in its lane (bench2drive220
+    0075). It is a conflict that does not yield, and the gate does not edge in against it."""
+    snap = snapshot_of("InterurbanActorFlow")
+    snap = dataclasses.replace(snap, actors=())
+    plan = RoutePlan(cfg, snap)
+    (gate,) = jc.junction_gates(cfg, plan, snap)
+    s_e = gate.s_conflict  # the ego stands at the box's edge
+    x, y = plan.base[plan.index(s_e)]
+    snap = dataclasses.replace(snap, ego=dataclasses.replace(snap.ego, x=float(x), y=float(y)))
+    lane = ("b", "k", 0)
+    assert snap.road.lane(lane).junction < 0
+    ln = snap.road.lane(lane)
+    x_cross = float(plan.base[plan.index(gate.s_out)][0])
+    s = float(ln.local_coordinates(np.array([x_cross + 60.0, ln.position(0.0, 0.0)[1]]))[0])
+    car = actor(*ln.position(s, 0.0), heading=ln.heading_at(s), speed=15.0, lane=lane, aid=50)
+    busy = _with(snap, car)
+    (c,) = jc.conflicts(cfg, plan, busy, plan.base, s_e, 0.0, 6.0, gate.s_out)
+    assert c.plain and not c.yields
+    jc.gate_limits(cfg, plan, busy, [gate], lambda s: False, plan.base, s_e, 0.0, 6.0)
+    assert gate.state == "wait" and not gate.edging
