@@ -200,11 +200,16 @@ def _u_turn(h_end: float, h_next: float) -> bool:
     """Does a lane starting with heading h_next [rad] run back against one ending with h_end?"""
     return abs((h_next - h_end + np.pi) % (2 * np.pi) - np.pi) > np.pi / 2
 
+
 class _Road(Road):
     """highway-env's road, with U-turns hidden from the connected-lane neighbour search: on a
     two-way road "b"->"a" both follows and precedes "a"->"b", so every oncoming car would take
-    the cars in the other direction for its leader. And a connected lane, or an arc, counts a
-    car only between its ends (an arc's local coordinates extrapolate the circle beyond them).
+    the cars in the other direction for its leader; and where the two directions have their own
+    nodes but share an end one ("k"->"a" ends where "a"->"j" starts, the interurban road), a
+    lane that runs back from a lane's end (_u_turn) is no continuation of it either (its cars,
+    projected on the oncoming lane, stood beside that lane's cars as their leaders: an oncoming
+    flow stopped for the ego's queue, bench2drive220 0073). And a connected lane, or an arc,
+    counts a car only between its ends (an arc's local coordinates extrapolate the circle beyond them).
     A car with a `leads(other)` test gets the nearest car ahead that passes it for its front
     vehicle, not just the nearest one.
 
@@ -251,10 +256,6 @@ class _Road(Road):
         _from, _to, _id = lane_index
         offsets = [(lane_index, lane, 0.0)]
         if self.neighbour_vehicles_connected_lanes:
-            # A lane that joins this one end to start but runs back along it (a two-way road
-            # whose directions share an end node) is a U-turn, not its continuation: its cars,
-            # projected on this lane, stood beside this lane's cars as leaders (an oncoming flow
-            # stopped for the ego's queue, bench2drive220 0073).
             for nxt_to, nxt in self.network.graph.get(_to, {}).items():
                 if nxt_to != _from and nxt:
                     k = min(_id, len(nxt) - 1)

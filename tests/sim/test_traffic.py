@@ -397,4 +397,4 @@ def test_a_lane_that_runs_back_from_a_lane_end_holds_no_leader():
     assert front is None  # neither that car nor the ego (10 m up the forward lane)
     ahead = w.add_car(("k", "a", 0), onc.length - 20.0, 0.0, cls=BackgroundCar)
     w.road._snap = None
-    assert w.road.neighbour_vehicles(car, car.lane_index)[0] is ahead  # its own lane still leads
+    assert w.road.neighbour_vehicles(car, car.lane_index)[0] is ahead  # its own lane leads
