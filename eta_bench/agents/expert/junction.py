@@ -575,7 +575,10 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
             room = own_clearance(cfg, snap, cars) - cfg.junction_nose_clear
             if 0.05 < room < np.inf:
                 step = front + cfg.idm_s0_gate + min(room / EDGE_RATE, NOSE_STEP)
-                stop_s = max(stop_s, step) if near else min(stop_s, step)
+                # Past a nose point it edges on by its clearance; a static stop point that no
+                # nose point bounds is no floor (creeping to one, the box's corner met a flow car
+                # of a right turn: SignalizedJunctionRightTurn, the e2e test's seed 3).
+                stop_s = max(stop_s, step) if near and nose is not None else min(stop_s, step)
                 g.edging = True
         if front > stop_s + 0.5:
             if v <= ROLL_SPEED:
