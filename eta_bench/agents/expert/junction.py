@@ -575,10 +575,14 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
             room = own_clearance(cfg, snap, cars) - cfg.junction_nose_clear
             if 0.05 < room < np.inf:
                 step = front + cfg.idm_s0_gate + min(room / EDGE_RATE, NOSE_STEP)
-                # Past a nose point it edges on by its clearance; a static stop point that no
-                # nose point bounds is no floor (creeping to one, the box's corner met a flow car
-                # of a right turn: SignalizedJunctionRightTurn, the e2e test's seed 3).
-                stop_s = max(stop_s, step) if near and nose is not None else min(stop_s, step)
+                # Past a nose point it edges on by its clearance; near a static stop point that
+                # no nose point bounds, its clearance alone sets how far (the static point as a
+                # floor let it creep on to it whatever its clearance left, and its box's corner
+                # met a flow car of a right turn: SignalizedJunctionRightTurn, e2e test seed 3).
+                if near:
+                    stop_s = max(stop_s, step) if nose is not None else step
+                else:
+                    stop_s = min(stop_s, step)
                 g.edging = True
         if front > stop_s + 0.5:
             if v <= ROLL_SPEED:
