@@ -22,6 +22,7 @@ CROSS_CLEAR = 0.5  # [s] a car crossing the path ahead holds the ego this long a
 NOSE_STEP = 1.0  # [m] an ego edging in by its own box keeps its stop point at most this far on
 EDGE_RATE = 1.5  # [m per m] how fast the corner of a turning box nears a lane it crosses, at most
 GO_PATIENCE = 1.5  # [s] a committed ego still standing this long after it went asks again
+REACH_MARGIN = 0.3  # [m] kept clear of the reach of a lane whose cars never yield
 
 
 @dataclass
@@ -504,6 +505,26 @@ def nose_s(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, path, s_from: flo
     return best
 
 
+def reach_s(plan: RoutePlan, snap: Snapshot, path, s_from: float, s_to: float,
+            lanes) -> float | None:
+    """Route s [m] at which the ego's centre, along the path, first comes within the reach of
+    one of lanes (highway-env's lane test: lane width / 2 + 1 m, REACH_MARGIN to spare), where
+    that lane's cars take it for a leader; None if it does not between s_from and s_to."""
+    ss = np.arange(s_from, s_to + 1e-9, 0.25)
+    if len(ss) < 2 or not lanes:
+        return None
+    ep = plan.points(path, ss)
+    best = None
+    for li in set(lanes):
+        ln = snap.road.lane(li)
+        for k, p in enumerate(ep):
+            ls, lat = ln.local_coordinates(p)
+            if 0.0 <= ls <= ln.length and abs(lat) < ln.width / 2 + 1.0 + REACH_MARGIN:
+                best = float(ss[k]) if best is None else min(best, float(ss[k]))
+                break
+    return best
+
+
 def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[Gate],
                 stops_pending, path, s_e, v, v0) -> list[tuple[float, str]]:
     """Stop points (route s of the ego's front [m], cause) of the junctions the ego must yield
@@ -591,7 +612,18 @@ def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[
                 # came into view meanwhile (0074: flow car 27, 80 m up the lane).
                 out.append((front, "junction_yield"))
                 g.hold = front
-            continue  # already past the waiting point and rolling: the box forecast guards
+                continue
+            # Rolling past the waiting point, with a car that never yields come into view (a
+            # flow's car appears at its source up the lane at any time): short of that car's
+            # lane if it can stop there comfortably. In its reach the box forecast stopped it
+            # across the lane, where the flow's car stopped for it for good (0075: car 17).
+            r = reach_s(plan, snap, path, s_e, g.s_out + 10.0,
+                        [li for c in conf if c.plain for li in c.lanes[:2]
+                         if li not in plan.route_lanes])
+            if r is not None and v * v <= 2 * cfg.idm_decel * max(r - s_e, 0.0):
+                out.append((r + EGO_L / 2, "junction_yield"))
+                g.hold = r + EGO_L / 2
+            continue  # else the box forecast guards
         out.append((stop_s, "junction_yield"))
         g.hold = stop_s
     return out

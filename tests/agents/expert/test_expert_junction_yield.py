@@ -308,3 +308,37 @@ def test_a_car_on_a_plain_road_lane_is_never_taken_to_yield(cfg):
     assert c.plain and not c.yields
     jc.gate_limits(cfg, plan, busy, [gate], lambda s: False, plan.base, s_e, 0.0, 6.0)
     assert gate.state == "wait" and not gate.edging
+
+
+def test_rolling_past_its_waiting_point_the_ego_stops_short_of_a_flow_lane_it_can_still_keep_out_of(cfg):
+    """A flow's car appears at its source up the lane at any time. One that came into view
+    after the ego set off, while it still rolls short of that car's lane, holds it where its
+    centre stays out of the lane's reach (highway-env's lane test: width / 2 + 1 m), not in the
+    box forecast's hands: that braked it across the lane, where the flow's car stopped for it
+    and the two waited for each other for good (bench2drive220 0075, car 17)."""
+    snap = snapshot_of("InterurbanActorFlow")
+    snap = dataclasses.replace(snap, actors=())
+    plan = RoutePlan(cfg, snap)
+    (gate,) = jc.junction_gates(cfg, plan, snap)
+    s_e, v = gate.s_in + 3.0, 3.0  # past its waiting point (the front 2.5 m in), rolling
+    x, y = plan.base[plan.index(s_e)]
+    snap = dataclasses.replace(snap, ego=dataclasses.replace(snap.ego, x=float(x), y=float(y),
+                                                             speed=v))
+    lane = ("b", "k", 0)
+    ln = snap.road.lane(lane)
+    x_cross = float(plan.base[plan.index(gate.s_out)][0])
+    s = float(ln.local_coordinates(np.array([x_cross + 40.0, ln.position(0.0, 0.0)[1]]))[0])
+    car = actor(*ln.position(s, 0.0), heading=ln.heading_at(s), speed=15.0, lane=lane, aid=50)
+    busy = _with(snap, car)
+    (c,) = jc.conflicts(cfg, plan, busy, plan.base, s_e, v, 6.0, gate.s_out)
+    assert c.plain and not c.yields
+    (stop, why), = jc.gate_limits(cfg, plan, busy, [gate], lambda s: False, plan.base, s_e, v, 6.0)
+    centre = stop - EGO_L / 2
+    assert why == "junction_yield" and s_e < centre
+    assert v * v <= 2 * cfg.idm_decel * (centre - s_e)  # it can stop there comfortably
+    # Out of the flow lane's reach where it stops, in it two metres on.
+    lat = lambda q: abs(ln.local_coordinates(plan.points(plan.base, q))[1])
+    assert lat(centre) >= ln.width / 2 + 1.0 > lat(centre + 2.0)
+    # With no one in view it rolls on (the box forecast guards).
+    gate.state = "wait"
+    assert jc.gate_limits(cfg, plan, snap, [gate], lambda s: False, plan.base, s_e, v, 6.0) == []
