@@ -50,7 +50,7 @@ YIELD_MARGIN = 0.3  # [m] a crossing car's box within the two half widths + this
 YIELD_DECEL = 6.0  # [m/s2] a car that would need harder braking to stop short goes on
 YIELD_PASS_SPEED = 3.0  # [m/s] above it, a car that cannot stop short of the room goes on too
 YIELD_S0, YIELD_TAU = 2.0, 1.0  # [m], [s] bumper gap and headway kept to a crossing car
-YIELD_LOOK = 1.0  # [s] a crossing car's box counts where it will be this far ahead, too
+YIELD_LOOK = 2.0  # [s] a crossing car's box counts where it will be this far ahead, too
 YIELD_LOOK_MIN_SPEED = 0.5  # [m/s] ... when it moves faster than this
 FLOW_TIME_WANTED = 0.0  # [s] a distance-form flow's car behind one of its own flow at speed
 FLOW_SLOW = 2.0  # [m/s] ... up to IDM's headway behind one this much below the flow's speed
@@ -285,7 +285,9 @@ def _look(v: float) -> float:
     YIELD_LOOK at its speed. Two cars turning left from opposite arms at once sweep each
     other's arc; by their present boxes alone each found the other in its corridor only when
     neither could stop short, and they met nose to nose (Traffic Manager tests both cars'
-    paths ahead, grown with their speeds, for the same reason)."""
+    paths ahead, grown with their speeds, for the same reason). Within 1 s, two cars reaching
+    a box together at 10-12 m/s each saw the other in its corridor only once neither could stop
+    short (fresh suite F0089); within 2 s one of them waits."""
     return YIELD_LOOK * v if v > YIELD_LOOK_MIN_SPEED else 0.0
 
 

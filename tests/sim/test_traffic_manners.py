@@ -11,8 +11,8 @@ from eta_bench.scenarios.types.urban import _oncoming_car
 from eta_bench.sim import actors as ac
 from eta_bench.sim import roads
 from eta_bench.sim.env import EtaEnv
-from eta_bench.sim.traffic import (YIELD_MARGIN, YIELD_REACH, YIELD_REACH_RATE, YIELD_S0, FlowCar,
-                                    path_gap)
+from eta_bench.sim.traffic import (YIELD_MARGIN, YIELD_REACH, YIELD_REACH_RATE, YIELD_S0,
+                                    BackgroundCar, FlowCar, path_gap)
 from eta_bench.sim.world import Leg, RouteSpec, World
 
 L0, L1, BACK = ("a", "b", 0), ("a", "b", 1), ("b", "a", 0)
@@ -399,3 +399,36 @@ def test_opposing_left_turns_at_the_same_time_do_not_meet_nose_to_nose():
         touched.append(any(c.crashed for c in cars))
     assert not any(touched)
     assert all(c.lane_index in (jn.exits[1], jn.exits[3]) for c in cars)  # both got through
+
+
+@pytest.mark.parametrize("turn", [0, 1])
+def test_cars_that_reach_a_junction_together_at_speed_do_not_meet_in_it(turn):
+    """A car driving straight through at 12.5 m/s and one from the next arm at 10.5 m/s, timed
+    to reach the box together. With each other's box tested only where it will be within 1 s,
+    each found the other in its corridor when it could no longer stop short, both drove on
+    and they met in the box, where they pushed at each other for good (fresh suite F0089: cars
+    10 and 12, the ego queued behind them; bench2drive220 0150 the same with three cars). A
+    2 s look sees the other in time, and one of them waits."""
+    lay = roads.junction(arm_length=80.0, speed_limit=13.9)
+    jn = lay.junctions[0]
+    for d1 in (18.0, 20.0, 22.0, 24.0, 26.0, 28.0, 30.0, 32.0):
+        w = World(lay, np.random.default_rng(0))
+        w.background.enabled = False
+        w.set_route(_junction_legs(lay, 1, 3))
+        w.spawn_ego()
+        cars = []
+        for k, m, d, v in ((0, 2, 30.0, 12.5), (3, turn, d1, 10.5)):
+            app = jn.approaches[k]
+            route = [app, jn.connectors[(k, m)], jn.exits[m]]
+            cars.append(w.add_car(app, lay.lane(app).length - d, v, route=route, target_speed=v,
+                                  cls=BackgroundCar))
+        for c in cars:
+            c.connectors = w.background.connectors
+        env = EtaEnv(RouteSpec("t", "Test", seed=0), lambda p, rng: w)
+        env.reset(seed=0)
+        touched = False
+        for _ in range(int(10.0 / DT)):
+            env.tick([-1.0, 0.0])
+            touched = touched or any(c.crashed for c in cars)
+        assert not touched, f"the cars met in the box (the turning car {d1} m out)"
+        assert cars[0].lane_index == jn.exits[2] and cars[1].lane_index == jn.exits[turn]
