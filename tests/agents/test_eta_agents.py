@@ -17,7 +17,7 @@ from eta_bench.agents import eta
 from eta_bench.agents.base import _REGISTRY
 from eta_bench.agents.eta import CheckpointError, WaypointController, make_agent, tiny
 from eta_bench.agents.large_worker import LargeEncoderProcess
-from eta_bench.agents.models import ViT, pool2x2
+from eta_bench.agents.models import ViT, n_params, pool2x2
 
 
 def _agent(name, worker=None, **kw):
@@ -345,7 +345,7 @@ def test_bench_agents_times_agents_side_by_side():
     assert [r["agent"] for r in rows] == ["base", "async", "mlp"]
     for r in rows:
         assert 0 < r["latency_ms_median"] <= r["latency_ms_p95"] and r["weights"] in ("trained", "untrained")
-        assert r["params"] == eta.n_params(eta.build_model(eta.load_config(r["agent"])))
+        assert r["params"] == n_params(eta.build_model(eta.load_config(r["agent"])))
         assert r["mode"] == ("async" if r["agent"] == "async" else "sync")
     assert rows[0]["large_encoder_frames_per_s"] > 0 and rows[2]["large_encoder_frames_per_s"] is None
 
