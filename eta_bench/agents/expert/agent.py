@@ -48,6 +48,7 @@ class ExpertAgent(Agent):
         self.signs = speed.SignMemory()
         self.control = Controller(cfg)
         self.brake_hold = 0.0
+        self.escaping = None  # the actor whose forecast hit it drives on from (junction.escape)
 
     @property
     def base(self) -> np.ndarray:
@@ -134,7 +135,19 @@ class ExpertAgent(Agent):
         box_acts, stop = junction.box_view(cfg, self.gates, acts, s_e, v, snap.time)
         t_hit, who = forecast.first_overlap(cfg, plan, box_acts, ego, path, s_e, v, horizon, go,
                                             stop, snap)
-        if t_hit is not None:
+        if go is None or (t_hit is not None and who != self.escaping):
+            self.escaping = None
+        if t_hit is not None and go is not None and (who == self.escaping or junction.escape(
+                cfg, plan, snap, box_acts, ego, path, s_e, v, v0, horizon, stop, who)):
+            # Inside a flow's lane it can still leave first: on at full acceleration, and on
+            # while that car's hit stays (braking half way stood it in the car's way).
+            self.escaping = who
+            if cause in ("cruise", "curve/junction") and v < v0:
+                acc = max(acc, cfg.control_acc_max)  # a leader or a stop point still holds it
+            cause = f"escape:{who}"
+            hazards["collision_forecast"] = True
+            self.brake_hold = 0.0
+        elif t_hit is not None:
             d_hit = max(v, cfg.forecast_plan_min_speed) * t_hit
             need = -v * v / (2 * max(d_hit - 3.0, 0.5)) - 0.5
             limit(max(min(need, -1.5), -cfg.control_decel_max), f"forecast:{who}")

@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from eta_bench.agents.expert.config import EGO_L, EGO_W, VEHICLE_KINDS, WALKER_KINDS, ExpertConfig
-from eta_bench.agents.expert.forecast import (actors_near, along_lanes, corners, ctrv, follow_lane,
-                                             headings, red_line_gap)
+from eta_bench.agents.expert.forecast import (actors_near, along_lanes, corners, ctrv, first_overlap,
+                                             follow_lane, headings, red_line_gap)
 from eta_bench.agents.expert.route import RoutePlan
 from eta_bench.agents.expert.speed import idm, leaders, time_to_leave
 from eta_bench.sim import roads
@@ -523,6 +523,63 @@ def reach_s(plan: RoutePlan, snap: Snapshot, path, s_from: float, s_to: float,
                 best = float(ss[k]) if best is None else min(best, float(ss[k]))
                 break
     return best
+
+
+ESCAPE_MARGIN = 0.3  # [s] an ego leaving a flow's lane is out of its reach this long before its car comes
+
+
+def escape(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, acts, ego, path, s_e: float,
+           v: float, v0: float, horizon: float, stop, who: str | None) -> bool:
+    """Whether an ego crossing a junction it committed to, already within the reach of the
+    plain road lane of the car its box forecast will meet (a flow's lane, whose cars do not
+    give way), should go on at full acceleration instead of braking. Braking, it would stand in
+    that lane (F0043: it stopped across the flow's lane and the flow's car ran into it); going
+    on, along the gate's profile at control_acc_max, it leaves the lane's reach ESCAPE_MARGIN
+    before that car's front reaches it, and its boxes meet no other actor's forecast."""
+    if who is None:
+        return False
+    kind, _, aid = who.partition(":")
+    k = next((i for i, x in enumerate(acts.states) if str(x.actor_id) == aid), None)
+    if k is None or kind not in VEHICLE_KINDS:
+        return False
+    a = acts.states[k]
+    if a.lane is None or a.lane in plan.route_lanes or a.speed < 0.5:
+        return False
+    lane = snap.road.lane(a.lane)
+    if lane.junction >= 0 or reach_s(plan, snap, path, s_e, s_e + 0.25, [a.lane]) is None:
+        return False
+    stop_at = s_e + v * v / (2 * cfg.control_decel_max)
+    if reach_s(plan, snap, path, stop_at, stop_at + 0.25, [a.lane]) is None:
+        return False  # braking now, it still stops out of the lane's reach
+    # Where along the path the ego's centre leaves the reach.
+    ss = np.arange(s_e, min(s_e + 40.0, plan.s[-1]), 0.25)
+    out = None
+    for s, pt in zip(ss, plan.points(path, ss)):
+        ls, lat = lane.local_coordinates(pt)
+        if not (0.0 <= ls <= lane.length and abs(lat) < lane.width / 2 + 1.0 + REACH_MARGIN):
+            out = float(s)
+            break
+    if out is None:
+        return False
+    fast = dataclasses.replace(cfg, junction_go_acc=cfg.control_acc_max)
+    t = np.arange(0.0, horizon + 1e-9, cfg.forecast_dt)
+    prof = go_profile(fast, plan, snap, path, s_e, v, v0, t)[0]
+    if prof[-1] < out:
+        return False
+    t_out = float(t[int(np.argmax(prof >= out))])
+    ls_car, _ = lane.local_coordinates(np.array([a.x, a.y]))
+    ls_ego, _ = lane.local_coordinates(ego.position)
+    gap = ls_ego - ls_car - a.length / 2 - EGO_L / 2
+    if gap <= 0 or t_out + ESCAPE_MARGIN > gap / a.speed:
+        return False
+    keep = [i for i in range(acts.n) if i != k]
+    rest = dataclasses.replace(
+        acts, states=[acts.states[i] for i in keep], pos=acts.pos[keep], yaw=acts.yaw[keep],
+        len=acts.len[keep], wid=acts.wid[keep], v=acts.v[keep], yaw_rate=acts.yaw_rate[keep],
+        kind=[acts.kind[i] for i in keep], id=[acts.id[i] for i in keep],
+        static=acts.static[keep], n=len(keep))
+    go = (fast.junction_go_acc, v0, lambda tt, v_go: go_profile(fast, plan, snap, path, s_e, v_go, v0, tt)[0])
+    return first_overlap(cfg, plan, rest, ego, path, s_e, v, horizon, go, stop, snap)[0] is None
 
 
 def gate_limits(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, gates: list[Gate],

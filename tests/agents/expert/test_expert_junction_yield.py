@@ -342,3 +342,42 @@ def test_rolling_past_its_waiting_point_the_ego_stops_short_of_a_flow_lane_it_ca
     # With no one in view it rolls on (the box forecast guards).
     gate.state = "wait"
     assert jc.gate_limits(cfg, plan, snap, [gate], lambda s: False, plan.base, s_e, v, 6.0) == []
+
+
+def test_inside_a_flow_lane_it_cannot_stop_out_of_the_ego_goes_on_if_it_leaves_first(cfg):
+    """Committed and already within the reach of a flow lane (whose cars do not give way) when
+    the box forecast meets the flow's car, the ego goes on at full acceleration where it leaves
+    the lane's reach ESCAPE_MARGIN before the car's front gets there: braking, it stood across the
+    lane and the car ran into it (fresh suite F0043, car 14). A car too near, or an ego that can
+    still stop out of the reach, brakes as before."""
+    snap = snapshot_of("InterurbanActorFlow")
+    snap = dataclasses.replace(snap, actors=())
+    plan = RoutePlan(cfg, snap)
+    (gate,) = jc.junction_gates(cfg, plan, snap)
+    lane = ("b", "k", 0)
+    ln = snap.road.lane(lane)
+    reach = ln.width / 2 + 1.0 + jc.REACH_MARGIN
+    lat = lambda q: abs(ln.local_coordinates(plan.points(plan.base, q))[1])
+    ss = np.arange(gate.s_in, gate.s_out + 20.0, 0.25)
+    first_in = float(next(s for s in ss if lat(s) < reach))
+    out = float(next(s for s in ss if s > first_in and lat(s) >= reach))  # past the lane
+    v, v0 = 5.5, 8.0
+
+    def ask(s_e, gap_m, speed=v):
+        x, y = plan.base[plan.index(s_e)]
+        ego = dataclasses.replace(snap.ego, x=float(x), y=float(y), speed=speed)
+        ls_ego = float(ln.local_coordinates(np.array([x, y]))[0])
+        s = ls_ego - gap_m - 4.5 / 2 - EGO_L / 2  # the car's centre, gap_m from its front to the ego
+        car = actor(*ln.position(s, 0.0), heading=ln.heading_at(s), speed=15.0, lane=lane, aid=50)
+        busy = dataclasses.replace(snap, ego=ego, actors=(car,))
+        acts = fc.actors_near(busy, ego.position, cfg.forecast_actor_range)
+        return jc.escape(cfg, plan, busy, acts, ego, plan.base, s_e, speed, v0,
+                         cfg.forecast_horizon, None, "vehicle:50")
+
+    s_e = out - 9.0  # 9 m to go, as on F0043 (11 m)
+    stop_at = s_e + v * v / (2 * cfg.control_decel_max)
+    assert lat(s_e) < reach and lat(stop_at) < reach  # in the reach, and braking leaves it there
+    assert ask(s_e, 35.0)  # 2.3 s out: it leaves first
+    assert not ask(s_e, 12.0)  # 0.8 s out: it would not
+    # Short of the reach, where it can still stop out of it, it brakes.
+    assert not ask(first_in - 3.0, 35.0, speed=2.0)
