@@ -33,6 +33,14 @@ class Actors:
     static: np.ndarray  # bool
     n: int
 
+    def take(self, idx) -> "Actors":
+        """The actors at indices idx, in that order."""
+        idx = list(idx)
+        return Actors(states=[self.states[i] for i in idx], pos=self.pos[idx].reshape(len(idx), 2),
+                      yaw=self.yaw[idx], len=self.len[idx], wid=self.wid[idx], v=self.v[idx],
+                      yaw_rate=self.yaw_rate[idx], kind=[self.kind[i] for i in idx],
+                      id=[self.id[i] for i in idx], static=self.static[idx], n=len(idx))
+
 
 def actors_near(snap: Snapshot, pos: np.ndarray, radius: float) -> Actors:
     """Every actor within `radius` [m] per axis of pos."""

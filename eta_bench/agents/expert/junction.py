@@ -518,11 +518,17 @@ def reach_s(plan: RoutePlan, snap: Snapshot, path, s_from: float, s_to: float,
     for li in set(lanes):
         ln = snap.road.lane(li)
         for k, p in enumerate(ep):
-            ls, lat = ln.local_coordinates(p)
-            if 0.0 <= ls <= ln.length and abs(lat) < ln.width / 2 + 1.0 + REACH_MARGIN:
+            if in_reach(ln, p):
                 best = float(ss[k]) if best is None else min(best, float(ss[k]))
                 break
     return best
+
+
+def in_reach(lane, p) -> bool:
+    """Whether point p is within the reach of lane (highway-env's lane test, REACH_MARGIN to
+    spare), where that lane's cars take a car there for a leader."""
+    ls, lat = lane.local_coordinates(p)
+    return 0.0 <= ls <= lane.length and abs(lat) < lane.width / 2 + 1.0 + REACH_MARGIN
 
 
 ESCAPE_MARGIN = 0.3  # [s] an ego leaving a flow's lane is out of its reach this long before its car comes
@@ -553,12 +559,7 @@ def escape(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, acts, ego, path, 
         return False  # braking now, it still stops out of the lane's reach
     # Where along the path the ego's centre leaves the reach.
     ss = np.arange(s_e, min(s_e + 40.0, plan.s[-1]), 0.25)
-    out = None
-    for s, pt in zip(ss, plan.points(path, ss)):
-        ls, lat = lane.local_coordinates(pt)
-        if not (0.0 <= ls <= lane.length and abs(lat) < lane.width / 2 + 1.0 + REACH_MARGIN):
-            out = float(s)
-            break
+    out = next((float(s) for s, pt in zip(ss, plan.points(path, ss)) if not in_reach(lane, pt)), None)
     if out is None:
         return False
     fast = dataclasses.replace(cfg, junction_go_acc=cfg.control_acc_max)
@@ -572,12 +573,7 @@ def escape(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, acts, ego, path, 
     gap = ls_ego - ls_car - a.length / 2 - EGO_L / 2
     if gap <= 0 or t_out + ESCAPE_MARGIN > gap / a.speed:
         return False
-    keep = [i for i in range(acts.n) if i != k]
-    rest = dataclasses.replace(
-        acts, states=[acts.states[i] for i in keep], pos=acts.pos[keep], yaw=acts.yaw[keep],
-        len=acts.len[keep], wid=acts.wid[keep], v=acts.v[keep], yaw_rate=acts.yaw_rate[keep],
-        kind=[acts.kind[i] for i in keep], id=[acts.id[i] for i in keep],
-        static=acts.static[keep], n=len(keep))
+    rest = acts.take([i for i in range(acts.n) if i != k])
     go = (fast.junction_go_acc, v0, lambda tt, v_go: go_profile(fast, plan, snap, path, s_e, v_go, v0, tt)[0])
     return first_overlap(cfg, plan, rest, ego, path, s_e, v, horizon, go, stop, snap)[0] is None
 
