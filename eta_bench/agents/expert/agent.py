@@ -102,7 +102,8 @@ class ExpertAgent(Agent):
         lead = speed.leaders(cfg, plan, acts, path, s_e, v, snap)
         for gap, vl, i, static in lead:
             s0 = cfg.idm_s0_vehicle
-            if static and self.lateral.pass_target is not None and i in self.lateral.pass_target:
+            if static and self.lateral.pass_target is not None and \
+                    i in self.lateral.pass_target and not self.lateral.pass_blocked:
                 s0 = cfg.idm_obstacle_s0
             limit(speed.idm(cfg, v, v0, gap, vl, s0, cfg.idm_t_vehicle),
                   f"leader:{acts.kind[i]}:{acts.id[i]}")

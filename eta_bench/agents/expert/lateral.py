@@ -227,6 +227,7 @@ class LateralPlanner:
         self.shift = np.zeros(plan.P)
         self.ev_yield = False
         self.pass_target: set | None = None  # actor indices of the obstacle being passed
+        self.pass_blocked = False  # in a junction, with no lane of the route to pass it by
         self.gates: list[tuple[float, str]] = []  # (route s of a waiting point [m], cause)
         self.v_align: float | None = None
         self.lean: tuple[float, float] | None = None  # (route s [m], offset [m]) of a deferred pass
@@ -385,7 +386,7 @@ class LateralPlanner:
     def _overtake(self, snap, acts, s_e, v, v_nom) -> None:
         """Obstacles in the own lane: plan and commit a pass (side lane or oncoming lane)."""
         cfg, plan = self.cfg, self.plan
-        self.pass_target = None
+        self.pass_target, self.pass_blocked = None, False
         if acts.n == 0:
             self.lean = None
             return
@@ -481,7 +482,12 @@ class LateralPlanner:
             return
         oncoming = [x for x in road.road_lanes(li[1], li[0]) if x in plan.route_lanes]
         if not oncoming:
-            return  # no oncoming lane the route may use
+            # No oncoming lane the route may use. On a junction's connector there never is one:
+            # the ego waits behind the obstacle at the vehicle gap (at the pass's standstill gap
+            # its centre stood 13.2 m from BlockedIntersection's blocker, which Bench2Drive
+            # removes 10 s after the ego comes within 13 m of it: F0008 of a fresh suite).
+            self.pass_blocked = road.lane(li).junction >= 0
+            return
         zone_end = s1 + rp
         if self._oncoming_clear(snap, s_e, v, v_nom, zone_end):
             self.shifts.append(Shift(s0, rp, s1, rp, -LANE_SHIFT, "overtake"))

@@ -161,3 +161,26 @@ def test_pulls_out_of_a_parking_strip_beside_an_oncoming_queue():
     log = run_route(ExpertAgent(), route)
     assert log.termination.value == "reached"
     assert not {e.kind for e in log.events if e.kind != EventKind.MIN_SPEED}
+
+
+def test_waits_behind_a_blocker_in_a_junction_near_enough_for_it_to_be_removed():
+    """BlockedIntersection (a fresh suite's F0008): the blocker stands in the junction, where no
+    lane of the route passes it; the ego waits behind it at the vehicle gap, not the pass's
+    standstill gap (there its centre stood 13.2 m from the blocker's, beyond the 13 m within
+    which Bench2Drive removes the blocker after 10 s, and the route ended at the tick cap)."""
+    from eta_bench.scenarios.gym import make_env
+
+    route = RouteSpec("F0008", "BlockedIntersection", {"speed_limit": 10.01, "turn": "straight"},
+                      seed=10002008, town="junction")
+    env = make_env(route)
+    env.reset(seed=route.seed)
+    agent = ExpertAgent()
+    agent.reset(route)
+    blocked = []
+    while env.termination is None:
+        a = agent.act(env.observation(sensors=(), privileged=True))
+        blocked.append(agent.lateral.pass_blocked)
+        env.tick(a)
+    assert any(blocked)
+    assert env.monitor.termination.value == "reached"
+    assert not _kinds(env), _kinds(env)
