@@ -23,6 +23,7 @@ NOSE_STEP = 1.0  # [m] an ego edging in by its own box keeps its stop point at m
 EDGE_RATE = 1.5  # [m per m] how fast the corner of a turning box nears a lane it crosses, at most
 GO_PATIENCE = 1.5  # [s] a committed ego still standing this long after it went asks again
 REACH_MARGIN = 0.3  # [m] kept clear of the reach of a lane whose cars never yield
+ESCAPE_MARGIN = 0.3  # [s] an ego leaving a flow's lane is out of its reach this long before its car comes
 
 
 @dataclass
@@ -529,9 +530,6 @@ def in_reach(lane, p) -> bool:
     spare), where that lane's cars take a car there for a leader."""
     ls, lat = lane.local_coordinates(p)
     return 0.0 <= ls <= lane.length and abs(lat) < lane.width / 2 + 1.0 + REACH_MARGIN
-
-
-ESCAPE_MARGIN = 0.3  # [s] an ego leaving a flow's lane is out of its reach this long before its car comes
 
 
 def escape(cfg: ExpertConfig, plan: RoutePlan, snap: Snapshot, acts, ego, path, s_e: float,
