@@ -74,16 +74,21 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
         # Frozen f_small and f_large: their tokens come from the feature store (computed once per
         # encoder and folder) and the samples carry no images.
         store = FeatureStore.open_or_build(data_dir, enc_path, cfg.model.encoder, tc.feature_phases, progress)
-    ds = open_dataset(data_dir, images=store is None and cfg.kind != "mlp")  # mlp is blind
-    weights = sample_weights(ds, tc.sampler)
+    ds = open_dataset(data_dir, images=store is None and cfg.kind != "mlp",  # mlp is blind
+                      image_period=tc.frame_period)  # (a folder's; a Dataset given as such is taken whole)
+    weights = sample_weights(ds, tc.sampler, {"accel_from_scratch": tc.scratch_weight})
     if store is not None:
         weights = np.where(store.row_of >= 0, weights, 0.0)  # only the frames the store holds
+    if tc.frame_period > 1 and is_folder(data_dir):
+        weights = np.where(frame_offsets(ds) % tc.frame_period == 0, weights, 0.0)
     weights = torch.as_tensor(weights, dtype=torch.double)
     n_samples = tc.samples_per_epoch or len(ds)
     gen = torch.Generator()
     gen.manual_seed(seed)
     sampler = WeightedRandomSampler(weights, num_samples=n_samples, replacement=True, generator=gen)
     loader = DataLoader(ds, batch_size=tc.batch_size, sampler=sampler, num_workers=0, drop_last=True)
+    drop_gen = torch.Generator()
+    drop_gen.manual_seed(seed + 1)  # speed dropout's draws, apart from the sampler's
     if len(loader) == 0:
         raise TrainError(f"{n_samples} samples per epoch is less than one batch of {tc.batch_size}")
 
@@ -131,6 +136,9 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
         for batch in loader:
             if past is not None:
                 batch["action_past"] = past.lookup(batch)
+            if tc.speed_dropout > 0:
+                drop = torch.rand(len(batch["speed"]), generator=drop_gen) < tc.speed_dropout
+                batch["speed"] = torch.where(drop, torch.zeros_like(batch["speed"]), batch["speed"])
             batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
             preds: dict = {}
             losses = model.losses(batch, forecast_weight=cfg.loss.forecast, mask_weight=cfg.loss.mask,
@@ -160,7 +168,7 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     model.to("cpu").eval()
     extra = {"steps": step, "epochs_done": step / steps_per_epoch, "seed": seed, "device": device,
              "stopped_by_time_cap": stopped, "minutes": (time.perf_counter() - t0) / 60.0,
-             "samples": len(ds),
+             "samples": len(ds), "samples_drawn_from": int((weights > 0).sum()),
              "large_cached_frames": len(large_fn.cache) if isinstance(large_fn, FrozenFeatures) else None,
              "feature_store": store.describe() if store is not None else None,
              "past_action": tc.past_action if model_uses_forecast(cfg, model) else None,
@@ -277,14 +285,24 @@ def is_folder(data_dir) -> bool:
     return not isinstance(data_dir, Dataset) and data_dir is not None and Path(data_dir).is_dir()
 
 
-def open_dataset(data_dir, images: bool = True) -> Dataset:
+def open_dataset(data_dir, images: bool = True, image_period: int = 1) -> Dataset:
     if isinstance(data_dir, Dataset):
         return data_dir
     if not is_folder(data_dir):
         raise TrainError(f"no demonstration folder {data_dir} (collect one with eta_bench.data.collect)")
     from eta_bench.data.dataset import DemoDataset
 
-    return DemoDataset(data_dir, images=images, cache_shards=1_000_000)  # a few hundred MB: keep every shard
+    # Every shard stays in memory: without images a few hundred MB for the train suite; with them
+    # the PNGs of every image_period-th frame (the train suite at 5: about 3.7 GB).
+    return DemoDataset(data_dir, images=images, cache_shards=1_000_000, image_period=image_period)
+
+
+def frame_offsets(ds: Dataset) -> np.ndarray:
+    """Each sample's frame offset within its route (a collected folder's rows)."""
+    rows = getattr(ds, "rows", None)
+    if rows is None:
+        raise TrainError("train.frame_period > 1 needs a collected demonstration folder")
+    return np.array([int(r["offset"]) for r in rows], dtype=np.int64)
 
 
 def frozen_encoders(cfg: AgentConfig, model) -> bool:
@@ -397,14 +415,14 @@ class FeatureStore:
         return {"file": str(self.meta_path), "frames": int(self.data.shape[0]), "phases": self.meta["phases"]}
 
 
-def sample_weights(ds: Dataset, mode: str = "balanced") -> np.ndarray:
+def sample_weights(ds: Dataset, mode: str = "balanced", weights: dict[str, float] | None = None) -> np.ndarray:
     """Per-sample weights from the buckets (the data package's table of bucket weights)."""
     from eta_bench.data.buckets import frame_weights
 
     flags = getattr(ds, "bucket_flags", None)
     if flags is None:
         flags = np.stack([np.asarray(ds[i]["buckets"], dtype=bool) for i in range(len(ds))])
-    return frame_weights(flags, mode)
+    return frame_weights(flags, mode, weights)
 
 
 def write_loss_curves(rows: list[dict], csv_path: Path, png_path: Path, title: str = "") -> None:

@@ -83,6 +83,27 @@ def test_forecaster_conditions_on_its_own_past_predictions_not_the_experts_plan(
         "run"]["past_action_predicted_share"] < 1.0
 
 
+class _OtherSpeed(SyntheticDemos):
+    """The same samples with another current speed."""
+
+    def __getitem__(self, i):
+        d = super().__getitem__(i)
+        d["speed"] = d["speed"] * 0.5 + 3.0
+        return d
+
+
+def test_speed_dropout_one_hides_the_speed_from_the_action_model(tmp_path):
+    curves = {}
+    for p in (1.0, 0.0):
+        for name, data in (("same", SyntheticDemos(32)), ("other", _OtherSpeed(32))):
+            out = tmp_path / f"{p}_{name}"
+            train("base", data, out_dir=out, progress=False, seed=1, encoder_init=None,
+                  config=_cfg("base", epochs=2, speed_dropout=p))
+            curves[p, name] = _losses(out / "base.loss.csv")
+    assert curves[1.0, "same"] == curves[1.0, "other"]
+    assert curves[0.0, "same"] != curves[0.0, "other"]  # without dropout the speed is read
+
+
 def test_predicted_past_actions_replace_the_prior_once_made():
     from eta_bench.agents.models import prior_residuals
     from eta_bench.train import PastActions
@@ -257,3 +278,14 @@ def test_training_feeds_the_forecaster_the_models_latest_prediction_of_t_minus_d
             step_preds.setdefault(i, []).append(st["predicted"][j])
         latest.update(step_preds)
     assert len(steps) == 12 and from_predictions > 0.3 * sum(len(st["index"]) for st in steps)
+
+
+def test_frame_period_draws_only_the_frames_whose_images_it_keeps(demo_folder, tmp_path):
+    from eta_bench.data.dataset import DemoDataset
+
+    path = pretrain_encoder(demo_folder, out_dir=tmp_path, progress=False,
+                            config=_cfg("encoder", epochs=1, samples_per_epoch=64, frame_period=5))
+    run = json.loads(path.with_suffix(".config.json").read_text())["run"]
+    offsets = [int(r["offset"]) for r in DemoDataset(demo_folder).rows]
+    assert run["samples"] == len(offsets) > 20
+    assert run["samples_drawn_from"] == sum(k % 5 == 0 for k in offsets)

@@ -210,7 +210,7 @@ def world_buckets(world, route_type: str, ego_pose: np.ndarray, progress: float,
     return out
 
 
-def frame_weights(flags: np.ndarray, mode: str = "balanced") -> np.ndarray:
+def frame_weights(flags: np.ndarray, mode: str = "balanced", weights: dict[str, float] | None = None) -> np.ndarray:
     """Sampling weight per frame from its buckets. flags: (N, len(BUCKETS)) bool.
 
     mode "balanced" (default): sample a bucket with probability proportional to its weight, then
@@ -220,9 +220,14 @@ def frame_weights(flags: np.ndarray, mode: str = "balanced") -> np.ndarray:
     sampler normalises).
     mode "max": a frame's weight is the largest weight among its buckets (OTHER_WEIGHT if none),
     i.e. steering frames are 3x as likely as a plain frame, without balancing bucket sizes.
+    weights: bucket weights that replace those of WEIGHTS (the others stay).
     """
+    table = WEIGHTS | dict(weights or {})
+    unknown = sorted(set(table) - set(BUCKETS))
+    if unknown:
+        raise ValueError(f"unknown bucket(s) {', '.join(unknown)} (known: {', '.join(BUCKETS)})")
     f = np.asarray(flags, dtype=bool).reshape(-1, len(BUCKETS))
-    w_b = np.array([WEIGHTS[b] for b in BUCKETS])
+    w_b = np.array([table[b] for b in BUCKETS])
     none = ~f.any(1)
     if mode == "max":
         w = np.where(f, w_b[None], 0.0).max(1)

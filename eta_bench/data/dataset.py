@@ -42,7 +42,7 @@ class DemoDataset(Dataset):
     """
 
     def __init__(self, folder: str | Path, past_frames: int | None = None, cache_shards: int = 64,
-                 verify_frames: bool = True, images: bool = True):
+                 verify_frames: bool = True, images: bool = True, image_period: int = 1):
         self.folder = Path(folder)
         self.info = sh.read_info(self.folder)
         if self.info.get("buckets") != list(BUCKET_NAMES):
@@ -56,6 +56,9 @@ class DemoDataset(Dataset):
         self.cache_shards = max(1, int(cache_shards))
         self.verify_frames = verify_frames
         self.images = images  # False: samples without "image"/"image_past" (features come from a cache)
+        # n > 1: a cached shard keeps the images of the frames at offset % n == 0 only (memory for
+        # whole train suites); asking for another frame's image raises ShardError.
+        self.image_period = max(1, int(image_period))
         self._cache: OrderedDict[str, dict] = OrderedDict()
         # Shape: (N, B)
         self.bucket_flags = np.stack([bk.from_bitmask(r["buckets"]) for r in rows])
@@ -74,6 +77,10 @@ class DemoDataset(Dataset):
         d = self._cache.get(key)
         if d is None:
             d = sh.read_shard(self.folder / key, row["shard_crc32"])
+            if not self.images:
+                d.pop("png", None)
+            elif self.image_period > 1:
+                d = sh.keep_frames(d, self.image_period)
             self._cache[key] = d
             while len(self._cache) > self.cache_shards:
                 self._cache.popitem(last=False)
@@ -83,6 +90,8 @@ class DemoDataset(Dataset):
 
     def _image(self, d: dict, row_k: int, crc: int | None, where: str) -> torch.Tensor:
         buf = sh.frame_bytes(d, row_k)
+        if self.image_period > 1 and row_k % self.image_period:
+            raise sh.ShardError(f"{where}: frame {row_k}'s image is not kept (image_period {self.image_period})")
         if crc is not None and zlib.crc32(buf.tobytes()) != int(crc):
             raise sh.ShardError(f"corrupt shard {where}: frame {row_k} checksum mismatch")
         img = sh.decode_frame(buf, where)
@@ -115,9 +124,9 @@ class DemoDataset(Dataset):
         }
 
 
-def bucket_weights(ds: DemoDataset, mode: str = "balanced") -> np.ndarray:
+def bucket_weights(ds: DemoDataset, mode: str = "balanced", weights: dict[str, float] | None = None) -> np.ndarray:
     """Per-sample weights, see buckets.frame_weights."""
-    return bk.frame_weights(ds.bucket_flags, mode)
+    return bk.frame_weights(ds.bucket_flags, mode, weights)
 
 
 def bucket_sampler(ds: DemoDataset, num_samples: int | None = None, seed: int = 0,

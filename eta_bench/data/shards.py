@@ -130,6 +130,19 @@ def read_shard(path: Path, crc: int | None = None) -> dict:
     return out
 
 
+def keep_frames(shard: dict, period: int) -> dict:
+    """The shard with the PNG bytes of the frames at k % period == 0 only; the others' bytes are
+    empty (frame_bytes gives b"" and decode_frame raises for them)."""
+    off = shard["png_offsets"].astype(np.int64)
+    keep = np.arange(len(off) - 1) % period == 0
+    lengths = np.where(keep, np.diff(off), 0)
+    parts = [shard["png"][int(off[k]):int(off[k + 1])] for k in np.flatnonzero(keep)]
+    out = dict(shard)
+    out["png"] = np.concatenate(parts) if parts else shard["png"][:0]
+    out["png_offsets"] = np.concatenate([[0], np.cumsum(lengths)]).astype(shard["png_offsets"].dtype)
+    return out
+
+
 def frame_bytes(shard: dict, k: int) -> np.ndarray:
     off = shard["png_offsets"]
     return shard["png"][int(off[k]):int(off[k + 1])]

@@ -73,6 +73,33 @@ def test_frame_weights_known_answer():
     assert np.array_equal(bk.from_bitmask(bk.bitmask(f[1])), f[1])
 
 
+def test_bucket_weights_can_be_replaced_per_bucket():
+    f = np.zeros((3, len(bk.BUCKETS)), bool)
+    f[0, bk.BUCKET_INDEX["accel_from_scratch"]] = True
+    f[1, bk.BUCKET_INDEX["steer_left"]] = True
+    np.testing.assert_allclose(bk.frame_weights(f), [1.0, 3.0, 1.0])
+    np.testing.assert_allclose(bk.frame_weights(f, weights={"accel_from_scratch": 3.0}), [3.0, 3.0, 1.0])
+    np.testing.assert_allclose(bk.frame_weights(f, "max", {"steer_left": 0.5}), [1.0, 0.5, 1.0])
+    with pytest.raises(ValueError, match="unknown bucket.*no_such"):
+        bk.frame_weights(f, weights={"no_such": 1.0})
+
+
+def test_image_period_keeps_every_nth_frames_image_only(ds):
+    slim = DemoDataset(ds.folder, image_period=5)
+    offsets = [int(r["offset"]) for r in ds.rows]
+    kept = [i for i, k in enumerate(offsets) if k % 5 == 0]
+    dropped = [i for i, k in enumerate(offsets) if k % 5]
+    assert kept and dropped
+    for i in kept[:12]:
+        a, b = ds[i], slim[i]
+        assert torch.equal(a["image"], b["image"]) and torch.equal(a["image_past"], b["image_past"])
+        assert torch.equal(a["waypoints"], b["waypoints"])
+    with pytest.raises(Exception, match="not kept"):
+        slim[dropped[0]]
+    full = ds.shard(ds.rows[0])["png"].nbytes
+    assert slim.shard(ds.rows[0])["png"].nbytes < 0.3 * full  # a fifth of the frames' bytes
+
+
 def test_sampler_is_seeded_and_follows_the_weights(ds):
     a = list(bucket_sampler(ds, 500, seed=3))
     b = list(bucket_sampler(ds, 500, seed=3))

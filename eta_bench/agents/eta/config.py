@@ -86,6 +86,11 @@ class TrainConfig:
     #   paper adds (forecaster, action model, mask head), on tokens from the feature store.
     feature_phases: int = 2  # frames kept in the feature store: offset % past_frames < this
     cache_gb: float = 4.0  # [GB] cap of the frozen f_large feature cache (finetune_small runs)
+    frame_period: int = 1  # runs that read images: train on the frames at offset % this == 0 of
+    #   each route (their t - 0.5 s frame then is one too), and keep only their images in memory
+    speed_dropout: float = 0.0  # probability per sample that f_action reads speed 0 in training
+    #   (against inertia: "standing still" must then come from the camera; at test it reads the speed)
+    scratch_weight: float = 1.0  # sampling weight of the accel_from_scratch bucket (the paper: 1)
     max_minutes: float = 45.0  # [min] wall-clock cap of one training run (0: none)
     sampler: str = "balanced"  # bucket weighting (eta_bench.data.buckets.frame_weights): balanced | max
     past_action: str = "predicted"  # what f_forecast reads as the action of t - delta: "predicted",
@@ -94,13 +99,17 @@ class TrainConfig:
     #   holds most of the future trajectory, which the agent never has at test time)
 
     def __post_init__(self):
-        for f in ("epochs", "batch_size", "feature_phases"):
+        for f in ("epochs", "batch_size", "feature_phases", "frame_period"):
             if getattr(self, f) < 1:
                 raise ValueError(f"train.{f} must be >= 1, got {getattr(self, f)}")
         if self.past_action not in ("predicted", "expert"):
             raise ValueError(f"train.past_action must be predicted or expert, got {self.past_action!r}")
         if self.sampler not in ("balanced", "max"):
             raise ValueError(f"train.sampler must be balanced or max, got {self.sampler!r}")
+        if not 0.0 <= self.speed_dropout <= 1.0:
+            raise ValueError(f"train.speed_dropout must be in [0, 1], got {self.speed_dropout}")
+        if self.scratch_weight < 0:
+            raise ValueError(f"train.scratch_weight must be >= 0, got {self.scratch_weight}")
         if self.lr <= 0 or self.lr_encoder < 0:
             raise ValueError("train.lr must be > 0 and train.lr_encoder >= 0")
 
