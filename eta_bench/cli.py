@@ -148,6 +148,17 @@ def cmd_leaderboard(a) -> int:
     return 0
 
 
+def cmd_failures(a) -> int:
+    from eta_bench.failures import failure_table
+    from eta_bench.leaderboard import _records_of
+
+    records = _read_results(a.results, lambda: _records_of(a.results))
+    if not records:
+        raise UsageError(f"no route records in {' '.join(a.results)}")
+    print(failure_table(records))
+    return 0
+
+
 def cmd_report(a) -> int:
     from eta_bench.report import build_site, serve
 
@@ -357,6 +368,10 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--plot", help="PNG of DS against latency")
     _results_arguments(lb)
     lb.set_defaults(fn=cmd_leaderboard)
+
+    fl = sub.add_parser("failures", help="a run's failed routes by scenario type and cause")
+    fl.add_argument("results", nargs="+", help="results.json files or run folders (their records together)")
+    fl.set_defaults(fn=cmd_failures)
 
     rep = sub.add_parser("report", help="a static results site: leaderboard, runs, routes, comparisons")
     rep.add_argument("--out", required=True, help="folder to write the site into (index.html)")
