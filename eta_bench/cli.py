@@ -159,6 +159,22 @@ def cmd_failures(a) -> int:
     return 0
 
 
+def cmd_compare(a) -> int:
+    from eta_bench.compare import compare, format_comparison
+    from eta_bench.leaderboard import _records_of
+
+    if a.resamples < 100:
+        raise UsageError(f"--resamples must be at least 100, got {a.resamples}")
+    ra = _read_results([a.a], lambda: _records_of(a.a))
+    rb = _read_results([a.b], lambda: _records_of(a.b))
+    try:
+        result = compare(ra, rb, a.resamples, a.seed)
+    except ValueError as exc:
+        raise UsageError(f"{a.a} and {a.b}: {exc}") from None
+    print(json.dumps(result, indent=1) if a.json else format_comparison(a.a, a.b, result))
+    return 0
+
+
 def cmd_report(a) -> int:
     from eta_bench.report import build_site, serve
 
@@ -372,6 +388,14 @@ def build_parser() -> argparse.ArgumentParser:
     fl = sub.add_parser("failures", help="a run's failed routes by scenario type and cause")
     fl.add_argument("results", nargs="+", help="results.json files or run folders (their records together)")
     fl.set_defaults(fn=cmd_failures)
+
+    cp = sub.add_parser("compare", help="two runs route by route: DS and SR difference, paired bootstrap 95 % interval")
+    cp.add_argument("a", help="results.json or run folder")
+    cp.add_argument("b", help="results.json or run folder")
+    cp.add_argument("--resamples", type=int, default=10_000)
+    cp.add_argument("--seed", type=int, default=0)
+    cp.add_argument("--json", action="store_true")
+    cp.set_defaults(fn=cmd_compare)
 
     rep = sub.add_parser("report", help="a static results site: leaderboard, runs, routes, comparisons")
     rep.add_argument("--out", required=True, help="folder to write the site into (index.html)")

@@ -17,6 +17,7 @@ from collections.abc import Iterable, Mapping
 
 from eta_bench.metrics import tables as T
 from eta_bench.metrics.route import is_success
+from eta_bench.metrics.suite import record_scenario_type
 
 CAUSES = ("stopped", "stopped after contact", "route timeout", "left the route", "other end",
           "collision", "light or stop", "outside lanes", "other infraction")
@@ -47,16 +48,11 @@ def cause(record: Mapping) -> str | None:
     return "other infraction"
 
 
-def scenario_type(record: Mapping) -> str:
-    ext = record.get("eta_bench", {})
-    return ext.get("scenario_type") or record["scenario_name"].rsplit("_", 1)[0]
-
-
 def failure_counts(records: Iterable[Mapping]) -> dict[str, Counter]:
     """scenario type -> Counter of causes, plus "routes" and "successes"."""
     out: dict[str, Counter] = defaultdict(Counter)
     for r in records:
-        c = out[scenario_type(r)]
+        c = out[record_scenario_type(r)]
         c["routes"] += 1
         why = cause(r)
         c["successes" if why is None else why] += 1
