@@ -4,11 +4,14 @@ and cause (`eta-bench failures RESULTS`).
 Each failed route gets one cause, the first that applies:
 - "stopped": the run ended blocked (the ego stood still for the blocked window) with no contact
   before; "stopped after contact": blocked after a collision of any kind;
+- "stood at tick cap" / "stood at tick cap after contact": the tick cap (Failed - TickRuntime)
+  ended it with the ego standing for its last STOOD_S or more (record field stood_at_end_s),
+  "tick cap" otherwise (or where a record does not say);
 - "route timeout", "left the route" (route deviation), "other end" (agent or simulation crash,
-  setup failure, tick runtime);
+  setup failure);
 - completed routes with an infraction: "collision" (vehicle, pedestrian or layout), "light or
   stop", "outside lanes", "other infraction" (yield to an emergency vehicle, scenario timeout).
-"Stopped for good" in the summary counts both stopped causes.
+"Stopped for good" in the summary counts the four stopped and stood causes.
 """
 from __future__ import annotations
 
@@ -19,8 +22,11 @@ from eta_bench.metrics import tables as T
 from eta_bench.metrics.route import is_success
 from eta_bench.metrics.suite import record_scenario_type
 
-CAUSES = ("stopped", "stopped after contact", "route timeout", "left the route", "other end",
+CAUSES = ("stopped", "stopped after contact", "stood at tick cap", "stood at tick cap after contact",
+          "tick cap", "route timeout", "left the route", "other end",
           "collision", "light or stop", "outside lanes", "other infraction")
+STOPPED = CAUSES[:4]
+STOOD_S = 10.0  # [s]
 _COLLISIONS = ("collisions_vehicle", "collisions_pedestrian", "collisions_layout")
 
 
@@ -33,6 +39,11 @@ def cause(record: Mapping) -> str | None:
     end = record.get("eta_bench", {}).get("termination")
     if end == "blocked":
         return "stopped after contact" if hit else "stopped"
+    if end == "tick_runtime":
+        stood = record.get("eta_bench", {}).get("stood_at_end_s")
+        if stood is None or stood < STOOD_S:
+            return "tick cap"
+        return "stood at tick cap after contact" if hit else "stood at tick cap"
     if end == "route_timeout":
         return "route timeout"
     if end == "route_deviation":
@@ -74,7 +85,7 @@ def failure_table(records: Iterable[Mapping]) -> str:
         c = total if t == "all" else counts[t]
         cells = [f"**{t}**" if t == "all" else t, c["routes"], c["successes"], *(c[k] or "" for k in cols)]
         lines.append("| " + " | ".join(str(x) for x in cells) + " |")
-    stopped = total["stopped"] + total["stopped after contact"]
+    stopped = sum(total[c] for c in STOPPED)
     n = max(total["routes"], 1)
     lines.append("")
     lines.append(f"Stopped for good: {stopped} of {total['routes']} routes ({100.0 * stopped / n:.1f} %); "

@@ -15,7 +15,7 @@ from eta_bench.metrics import tables as T
 from eta_bench.metrics.comfort import trace_to_metric_info
 from eta_bench.metrics.route import score_route
 from eta_bench.metrics.suite import parse_route_id, record_route
-from eta_bench.record import EpisodeLog
+from eta_bench.record import DT, EpisodeLog
 
 METRIC_INFO_NAME = "metric_info.json"
 
@@ -158,9 +158,25 @@ def make_record(log: EpisodeLog, seed_index: int = 0, comfort_mode: str = "b2d",
             "comfort": s.comfort,  # 0..1, in comfort_mode
             "latency": _latency(log.extra),
             "ticks": log.ticks,
+            "stood_at_end_s": stood_at_end(log),  # [s] the final stretch with the ego standing
             "detail": log.detail,
         },
     }
+
+
+STAND_SPEED = 0.1  # [m/s] below it the ego stands (stood_at_end_s)
+
+
+def stood_at_end(log: EpisodeLog) -> float:
+    """[s] How long the ego had been standing (speed < STAND_SPEED) when the run ended: the
+    length of the last unbroken run of such ticks. Tells an agent stopped for good at the tick
+    cap (pinned against what it hit, or waiting forever) from one still on its way."""
+    v = np.asarray((log.trace or {}).get("speed", ()), dtype=float)
+    if not len(v):
+        return 0.0
+    moving = np.flatnonzero(v >= STAND_SPEED)
+    n = len(v) if not len(moving) else len(v) - 1 - int(moving[-1])
+    return round(n * DT, T.ROUND_DIGITS)
 
 
 def record_world_version(record: Mapping) -> int | None:
@@ -184,18 +200,21 @@ def driving_differences(a: Mapping, b: Mapping) -> tuple[int, list[str]]:
     """(routes both results hold, by record_key; save names of those among them that were driven
     differently). Driving is everything a record says but how long it took on this machine: the
     latency figures and the system time differ between any two runs of the same agent (the agent's
-    name and the version are left out too, so that two agents can be compared)."""
-    def driving(record: Mapping) -> dict:
+    name and the version are left out too, so that two agents can be compared). Of our own
+    fields only those both records hold count, so that a field added later (stood_at_end_s)
+    does not set apart the runs made before it."""
+    def driving(record: Mapping, other: Mapping) -> dict:
         meta = {k: v for k, v in (record.get("meta") or {}).items() if k != "duration_system"}
+        both = set(record.get("eta_bench") or {}) & set(other.get("eta_bench") or {})
         eta = {k: v for k, v in (record.get("eta_bench") or {}).items()
-               if k not in ("latency", "agent", "version")}
+               if k in both and k not in ("latency", "agent", "version")}
         return {"status": record.get("status"), "scores": record.get("scores"),
                 "infractions": record.get("infractions"), "meta": meta, "eta_bench": eta}
 
     mine = {record_key(r): r for r in a["_checkpoint"]["records"]}
     common = [(k, r) for k, r in ((record_key(r), r) for r in b["_checkpoint"]["records"]) if k in mine]
     return len(common), [r.get("save_name") or r["route_id"] for k, r in common
-                         if driving(mine[k]) != driving(r)]
+                         if driving(mine[k], r) != driving(r, mine[k])]
 
 
 # --- the whole file -------------------------------------------------------------------------

@@ -30,6 +30,16 @@ def test_one_cause_per_failed_route():
     assert cause(_rec(blocked, "blocked", vehicle_blocked=["x"], collisions_layout=["c"])) == "stopped after contact"
     assert cause(_rec("Failed - Agent timed out", "route_timeout", route_timeout=["t"])) == "route timeout"
     assert cause(_rec("Failed - Agent deviated from the route", "route_deviation", route_dev=["d"])) == "left the route"
+    cap = "Failed - TickRuntime"
+    pinned = _rec(cap, "tick_runtime", collisions_vehicle=["v"])
+    pinned["eta_bench"]["stood_at_end_s"] = 150.0
+    assert cause(pinned) == "stood at tick cap after contact"
+    pinned["eta_bench"]["stood_at_end_s"] = 2.0  # still on its way when the cap came
+    assert cause(pinned) == "tick cap"
+    waiting = _rec(cap, "tick_runtime")
+    waiting["eta_bench"]["stood_at_end_s"] = 30.0
+    assert cause(waiting) == "stood at tick cap"
+    assert cause(_rec(cap, "tick_runtime")) == "tick cap"  # a record that does not say
     assert cause(_rec(collisions_vehicle=["v"], red_light=["r"])) == "collision"
     assert cause(_rec(red_light=["r"])) == "light or stop"
     assert cause(_rec(outside_route_lanes=["o"])) == "outside lanes"

@@ -49,6 +49,16 @@ def test_record_has_the_leaderboard_structure():
     json.dumps(rec, allow_nan=False)  # plain JSON
 
 
+def test_stood_at_end_is_the_last_standing_stretch():
+    log = make_log(n=200)
+    assert R.make_record(log)["eta_bench"]["stood_at_end_s"] == 0.0  # moving to the end
+    log.trace["speed"][50:80] = 0.0  # a wait on the way does not count
+    log.trace["speed"][150:] = 0.05  # standing for its last 50 ticks
+    assert R.make_record(log)["eta_bench"]["stood_at_end_s"] == round(50 * DT, 3)
+    log.trace["speed"][:] = 0.0
+    assert R.make_record(log)["eta_bench"]["stood_at_end_s"] == round(200 * DT, 3)
+
+
 def test_round_trip_resume_and_replace(tmp_path):
     path = tmp_path / "run" / "results.json"
     rf = R.ResultsFile.open(path, suite="dev", n_routes=2, n_seeds=1, agent="expert",
