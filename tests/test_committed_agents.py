@@ -26,8 +26,7 @@ def test_async_runs_with_the_committed_checkpoint(tmp_path):
     # The committed weights drove it, not untrained ones.
     assert Path(lat["weights"]).resolve() == (checkpoint_dir() / "async.pt").resolve(), lat["weights"]
     # It drives along its route inside the route's lanes (an untrained model's random steering
-    # leaves the lanes within seconds). The committed weights learnt world 1, which had no
-    # background traffic: in world 2 they stop behind the traffic of 0046 after 43 % of it.
+    # leaves the lanes within seconds).
     assert rec["scores"]["score_route"] >= 30.0, rec["status"]
     assert rec["eta_bench"]["outside_route_pct"] < 10.0
     assert rec["status"] != "Failed - Agent deviated from the route"
