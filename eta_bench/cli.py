@@ -313,9 +313,11 @@ def cmd_train(a) -> int:
 
         if not torch.cuda.is_available():
             raise UsageError("--device cuda: no CUDA device is available here")
-    if not os.path.isdir(a.data):
-        raise UsageError(f"demonstrations not found: {a.data} (make them with eta-bench collect)")
-    path = train(a.agent, a.data, epochs=a.epochs, device=a.device, out_dir=a.out, seed=a.seed,
+    data = [d for d in a.data.split(",") if d]
+    for d in data or [a.data]:
+        if not os.path.isdir(d):
+            raise UsageError(f"demonstrations not found: {d} (make them with eta-bench collect)")
+    path = train(a.agent, data[0] if len(data) == 1 else data, epochs=a.epochs, device=a.device, out_dir=a.out, seed=a.seed,
                  max_minutes=a.max_minutes, progress=not a.quiet)
     print(f"checkpoint: {path}")
     return 0
@@ -432,7 +434,8 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train an agent variant on demonstrations")
     t.add_argument("--agent", required=True, help="variant name (agents/<name>.toml), or 'encoder' "
                                                   "to pre-train the shared large encoder")
-    t.add_argument("--data", default="data/train", help="demonstrations folder")
+    t.add_argument("--data", default="data/train",
+                   help="demonstrations folder, or comma-separated folders trained on as one")
     t.add_argument("--epochs", type=int, help="override the config's epochs")
     t.add_argument("--max-minutes", type=float, help="wall-clock cap of the run")
     t.add_argument("--device", choices=("cpu", "cuda"), default="cpu")

@@ -34,7 +34,8 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     return the checkpoint path: <out_dir>/<name>.pt (encoder: <out_dir>/encoder_pretrained.pt),
     with <stem>.config.json (the resolved config), <stem>.loss.csv and <stem>.loss.png beside it.
 
-    data_dir: a collected demonstration folder, or any Dataset of that sample format.
+    data_dir: a collected demonstration folder, a list of them (trained on as one), or any
+      Dataset of that sample format. Frames marked label_ok False (expert-dart) never train.
     epochs / max_minutes: override the config's (max_minutes 0: no cap).
     encoder_init: "auto" = <out_dir>/encoder_pretrained.pt (required), a path, or None (scratch).
     Same seed on the same CPU -> the same loss curve.
@@ -73,10 +74,13 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
     if enc_path is not None and frozen_encoders(cfg, model) and is_folder(data_dir):
         # Frozen f_small and f_large: their tokens come from the feature store (computed once per
         # encoder and folder) and the samples carry no images.
-        store = FeatureStore.open_or_build(data_dir, enc_path, cfg.model.encoder, tc.feature_phases, progress)
+        store = FeatureStores([FeatureStore.open_or_build(d, enc_path, cfg.model.encoder, tc.feature_phases,
+                                                          progress) for d in folders(data_dir)])
     ds = open_dataset(data_dir, images=store is None and cfg.kind != "mlp",  # mlp is blind
                       image_period=tc.frame_period)  # (a folder's; a Dataset given as such is taken whole)
     weights = sample_weights(ds, tc.sampler, {"accel_from_scratch": tc.scratch_weight})
+    if not weights.any():
+        raise TrainError(f"{data_dir}: no frame may train (every label_ok is False)")
     if store is not None:
         weights = np.where(store.row_of >= 0, weights, 0.0)  # only the frames the store holds
     if tc.frame_period > 1 and is_folder(data_dir):
@@ -281,20 +285,33 @@ def lr_factor(step: int, warmup: int, cycle: int, floor: float) -> float:
     return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * s / max(cycle - warmup, 1)))
 
 
+def folders(data_dir) -> list[Path]:
+    """The demonstration folders of `data_dir` (one folder or a list of them)."""
+    if isinstance(data_dir, Dataset) or data_dir is None:
+        return []
+    items = [data_dir] if isinstance(data_dir, (str, Path)) else list(data_dir)
+    return [Path(d) for d in items]
+
+
 def is_folder(data_dir) -> bool:
-    return not isinstance(data_dir, Dataset) and data_dir is not None and Path(data_dir).is_dir()
+    """True when data_dir is one collected folder or a list of them (not a Dataset)."""
+    paths = folders(data_dir)
+    return bool(paths) and all(p.is_dir() for p in paths)
 
 
 def open_dataset(data_dir, images: bool = True, image_period: int = 1) -> Dataset:
     if isinstance(data_dir, Dataset):
         return data_dir
-    if not is_folder(data_dir):
-        raise TrainError(f"no demonstration folder {data_dir} (collect one with eta_bench.data.collect)")
-    from eta_bench.data.dataset import DemoDataset
+    paths = folders(data_dir)
+    for p in paths or [data_dir]:
+        if p is None or not Path(p).is_dir():
+            raise TrainError(f"no demonstration folder {p} (collect one with eta_bench.data.collect)")
+    from eta_bench.data.dataset import DemoDataset, DemoFolders
 
     # Every shard stays in memory: without images a few hundred MB for the train suite; with them
     # the PNGs of every image_period-th frame (the train suite at 5: about 3.7 GB).
-    return DemoDataset(data_dir, images=images, cache_shards=1_000_000, image_period=image_period)
+    parts = [DemoDataset(p, images=images, cache_shards=1_000_000, image_period=image_period) for p in paths]
+    return parts[0] if len(parts) == 1 else DemoFolders(parts)
 
 
 def frame_offsets(ds: Dataset) -> np.ndarray:
@@ -415,14 +432,54 @@ class FeatureStore:
         return {"file": str(self.meta_path), "frames": int(self.data.shape[0]), "phases": self.meta["phases"]}
 
 
+class FeatureStores:
+    """The feature stores of several folders trained on as one (DemoFolders): a sample's global
+    index goes to its folder's store."""
+
+    def __init__(self, stores: list[FeatureStore]):
+        self.stores = stores
+        self.starts = np.concatenate([[0], np.cumsum([len(s.row_of) for s in stores])]).astype(np.int64)
+        self.row_of = np.concatenate([s.row_of for s in stores])
+        self.part_of = np.concatenate([np.full(len(s.row_of), j) for j, s in enumerate(stores)])
+
+    def reader(self, which: str):
+        reads = [s.reader(which) for s in self.stores]
+        if len(reads) == 1:
+            return reads[0]
+
+        def read(images, batch: dict, image_key: str) -> torch.Tensor:
+            key = "index" if image_key == "image" else "index_past"
+            idx = torch.as_tensor(batch[key]).numpy()
+            parts = self.part_of[idx]
+            out = None
+            for j in np.unique(parts):
+                sel = np.flatnonzero(parts == j)
+                got = reads[j](images, {key: idx[sel] - self.starts[j]}, image_key)
+                if out is None:
+                    out = torch.empty((len(idx),) + tuple(got.shape[1:]), dtype=got.dtype)
+                out[torch.as_tensor(sel)] = got
+            return out
+
+        return read
+
+    def describe(self) -> dict | list[dict]:
+        d = [s.describe() for s in self.stores]
+        return d[0] if len(d) == 1 else d
+
+
 def sample_weights(ds: Dataset, mode: str = "balanced", weights: dict[str, float] | None = None) -> np.ndarray:
-    """Per-sample weights from the buckets (the data package's table of bucket weights)."""
+    """Per-sample weights from the buckets (the data package's table of bucket weights), over
+    the frames that may train (label_ok); the others weigh 0."""
     from eta_bench.data.buckets import frame_weights
 
     flags = getattr(ds, "bucket_flags", None)
     if flags is None:
         flags = np.stack([np.asarray(ds[i]["buckets"], dtype=bool) for i in range(len(ds))])
-    return frame_weights(flags, mode, weights)
+    ok = np.asarray(getattr(ds, "label_ok", np.ones(len(flags), bool)), dtype=bool)
+    out = np.zeros(len(flags), dtype=float)
+    if ok.any():
+        out[ok] = frame_weights(flags[ok], mode, weights)
+    return out
 
 
 def write_loss_curves(rows: list[dict], csv_path: Path, png_path: Path, title: str = "") -> None:

@@ -289,3 +289,42 @@ def test_frame_period_draws_only_the_frames_whose_images_it_keeps(demo_folder, t
     offsets = [int(r["offset"]) for r in DemoDataset(demo_folder).rows]
     assert run["samples"] == len(offsets) > 20
     assert run["samples_drawn_from"] == sum(k % 5 == 0 for k in offsets)
+
+
+def test_folders_train_as_one_and_frames_marked_not_ok_are_never_drawn(demo_folder, tmp_path):
+    # The expert's demonstrations and its DART recoveries: two folders, one dataset; a sample's
+    # store features are its own folder's, and frames whose labels a perturbation touched weigh 0.
+    from eta_bench.data.collect import collect
+    from eta_bench.data.dataset import DemoDataset, DemoFolders
+    from eta_bench.train import FeatureStore, FeatureStores, open_dataset, sample_weights
+
+    dart = tmp_path / "dart"
+    collect("smoke", str(dart), agent="expert-dart", routes=["0046"], progress=False)
+    one, two = DemoDataset(demo_folder), DemoDataset(dart)
+    assert one.label_ok.all() and 0 < two.label_ok.sum() < len(two)
+    both = open_dataset([demo_folder, dart], images=False)
+    assert isinstance(both, DemoFolders) and len(both) == len(one) + len(two)
+    j = len(one) + 7
+    s = both[j]
+    assert s["index"] == j and s["index_past"] == len(one) + two[7]["index_past"]
+    assert torch.equal(s["waypoints"], two[7]["waypoints"])
+    w = sample_weights(both)
+    assert (w[len(one):][~two.label_ok] == 0).all() and (w[len(one):][two.label_ok] > 0).all()
+
+    cfg = _cfg("async", epochs=1, samples_per_epoch=16)
+    enc = pretrain_encoder(demo_folder, out_dir=tmp_path, progress=False, config=_cfg("encoder", samples_per_epoch=8))
+    stores = FeatureStores([FeatureStore.open_or_build(d, enc, cfg.model.encoder, 2, progress=False)
+                            for d in (demo_folder, dart)])
+    kept = np.flatnonzero(stores.row_of[len(one):] >= 0)[[0, -1]]
+    batch = torch.utils.data.default_collate([both[len(one) + int(k)] for k in kept] + [both[0]])
+    alone = torch.utils.data.default_collate([two[int(k)] for k in kept])
+    got = stores.reader("large")(None, batch, "image")
+    assert torch.equal(got[:2], stores.stores[1].reader("large")(None, alone, "image"))
+    assert torch.equal(got[2], stores.stores[0].reader("large")(None, {"index": [0]}, "image")[0])
+
+    train("async", [demo_folder, dart], out_dir=tmp_path, progress=False, config=cfg)
+    run = json.loads((tmp_path / "async.config.json").read_text())["run"]
+    assert run["samples"] == len(both)
+    ok_in_store = (stores.row_of >= 0) & both.label_ok
+    assert run["samples_drawn_from"] == int(ok_in_store.sum())
+    assert [d["frames"] for d in run["feature_store"]] == [int((s.row_of >= 0).sum()) for s in stores.stores]

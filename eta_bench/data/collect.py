@@ -130,6 +130,9 @@ def drive_route(agent, route: RouteSpec, camera: CameraConfig | None = None,
                                           "pose", "progress", "speed_target", "actors", "lights",
                                           "plan", "world_b")}
     poses20, speeds20 = [], []
+    perturbs = hasattr(agent, "perturbed")  # expert-dart: which ticks' controls were not its own
+    perturbed20: list[bool] = []
+    contact_tick = None
     term, detail = None, ""
     try:
         while env.termination is None:
@@ -141,6 +144,7 @@ def drive_route(agent, route: RouteSpec, camera: CameraConfig | None = None,
             except Exception as exc:
                 term, detail = "agent_crashed", _one_line(exc)
                 break
+            perturbed20.append(bool(getattr(agent, "perturbed", False)))
             if obs.tick % FRAME_STRIDE == 0:
                 img = obs.images.get("camera")
                 f["png"].append(sh.encode_frame(img if img is not None else env.render_camera()))
@@ -162,6 +166,8 @@ def drive_route(agent, route: RouteSpec, camera: CameraConfig | None = None,
                 f["world_b"].append(bk.world_buckets(w, route.type, obs.pose, obs.progress,
                                                      _ego_world(obs.pose, path)))
             env.tick(ctrl)
+            if contact_tick is None and env.physics.contacts:
+                contact_tick = obs.tick
     except Exception as exc:
         term, detail = "simulation_crashed", _one_line(exc)
     e = w.ego
@@ -169,8 +175,37 @@ def drive_route(agent, route: RouteSpec, camera: CameraConfig | None = None,
     speeds20.append(float(e.speed))
     log = env.episode_log(getattr(agent, "name", "agent"))
     steer20 = np.asarray(log.trace["steering"], dtype=float)
-    return _assemble(f, np.array(poses20), np.array(speeds20), steer20, cam, kinds, route, log,
-                     term or log.termination.value, detail)
+    arrays, meta = _assemble(f, np.array(poses20), np.array(speeds20), steer20, cam, kinds, route, log,
+                             term or log.termination.value, detail)
+    if perturbs:
+        arrays["label_ok"] = label_ok(arrays["tick"], np.array(perturbed20, bool), contact_tick)
+        meta["perturbed_ticks"] = int(np.sum(perturbed20))
+        meta["bursts"] = bursts(np.array(perturbed20, bool))
+        meta["contact_tick"] = contact_tick
+    return arrays, meta
+
+
+def bursts(perturbed20: np.ndarray) -> list[list[int]]:
+    """[first, last] tick of each run of perturbed ticks."""
+    p = np.concatenate([[False], np.asarray(perturbed20, bool), [False]])
+    edges = np.flatnonzero(np.diff(p.astype(np.int8)))
+    return [[int(a), int(b) - 1] for a, b in zip(edges[::2], edges[1::2])]
+
+
+def label_ok(ticks: np.ndarray, perturbed20: np.ndarray, contact_tick: int | None,
+             clean_s: float | None = None) -> np.ndarray:
+    """(N,) bool per frame: no perturbed 20 Hz tick in [t, t + clean_s] and t + clean_s before
+    the first contact (a perturbation that ended in a contact teaches nothing after it)."""
+    from eta_bench.agents.expert.dart import LABEL_CLEAN_S
+
+    span = int(round((LABEL_CLEAN_S if clean_s is None else clean_s) / DT))
+    bad = np.concatenate([[0], np.cumsum(np.asarray(perturbed20, dtype=np.int64))])
+    t = np.asarray(ticks, dtype=np.int64)
+    hi = np.minimum(t + span + 1, len(perturbed20))
+    ok = bad[hi] - bad[np.minimum(t, len(perturbed20))] == 0
+    if contact_tick is not None:
+        ok &= t + span < contact_tick
+    return ok
 
 
 def _ego_world(pose, path_ego):
@@ -234,6 +269,9 @@ def collect_route(agent, route: RouteSpec, out: Path, camera: CameraConfig) -> t
              "n": n, "buckets": bk.bitmask(arrays["buckets"][k]),
              "crc32": zlib.crc32(arrays["png"][off[k]:off[k + 1]].tobytes()), "shard_crc32": crc}
             for k in range(n)]
+    if "label_ok" in arrays:
+        for r, ok in zip(rows, arrays["label_ok"]):
+            r["label_ok"] = bool(ok)
     info = {"route": route.route_id, "frames": n, "termination": meta["termination"],
             "detail": meta["detail"], "wall_s": time.perf_counter() - t0}
     return rows, info

@@ -33,6 +33,42 @@ SAMPLE_KEYS = (
 )
 
 
+class DemoFolders(Dataset):
+    """Several collected folders as one dataset (e.g. the expert's demonstrations and its DART
+    recoveries): their rows in order, each sample's "index"/"index_past" offset by the rows of
+    the folders before its own."""
+
+    def __init__(self, parts: list["DemoDataset"]):
+        if not parts:
+            raise ValueError("DemoFolders needs at least one folder")
+        pf = {p.past_frames for p in parts}
+        if len(pf) > 1:
+            raise ValueError(f"folders differ in past_frames ({sorted(pf)}): "
+                             + ", ".join(str(p.folder) for p in parts))
+        self.parts = list(parts)
+        self.starts = np.concatenate([[0], np.cumsum([len(p) for p in parts])]).astype(np.int64)
+        self.rows = [r for p in parts for r in p.rows]
+        self.bucket_flags = np.concatenate([p.bucket_flags for p in parts])
+        self.label_ok = np.concatenate([p.label_ok for p in parts])
+        self.past_frames = parts[0].past_frames
+        self.info = parts[0].info
+
+    def __len__(self) -> int:
+        return int(self.starts[-1])
+
+    def camera_config(self):
+        return self.parts[0].camera_config()
+
+    def __getitem__(self, i: int) -> dict:
+        if i < 0:
+            i += len(self)
+        j = int(np.searchsorted(self.starts, i, side="right") - 1)
+        sample = self.parts[j][int(i - self.starts[j])]
+        sample["index"] = int(sample["index"] + self.starts[j])
+        sample["index_past"] = int(sample["index_past"] + self.starts[j])
+        return sample
+
+
 class DemoDataset(Dataset):
     """Samples of a collected folder, one per manifest frame, in manifest order.
 
@@ -62,6 +98,8 @@ class DemoDataset(Dataset):
         self._cache: OrderedDict[str, dict] = OrderedDict()
         # Shape: (N, B)
         self.bucket_flags = np.stack([bk.from_bitmask(r["buckets"]) for r in rows])
+        # Frames whose label is the driven future of a perturbed control (expert-dart) do not train.
+        self.label_ok = np.array([bool(r.get("label_ok", True)) for r in rows], dtype=bool)
         self.routes = list(dict.fromkeys(r["route"] for r in rows))
 
     def __len__(self) -> int:

@@ -45,6 +45,9 @@ MANIFEST_KEYS = (
     "crc32",  # of the frame's PNG bytes
     "shard_crc32",  # of the shard file
 )
+# Written by collections whose agent perturbs its own controls (expert-dart): False where the
+# frame's label (its driven future) holds a perturbed tick or a contact, so it must not train.
+OPTIONAL_MANIFEST_KEYS = ("label_ok",)
 
 # Arrays of a shard (N frames at 10 Hz, T + 1 poses at 20 Hz). Ego frame: x forward, y right [m].
 SHARD_ARRAYS = {
@@ -66,6 +69,7 @@ SHARD_ARRAYS = {
     "actors": "float32 (M, 8) id, kind code, x, y, yaw, length, width, speed of actors within 50 m",
     "actors_offsets": "int64 (N + 1,) frame k's actors are actors[off[k]:off[k + 1]]",
     "lights": "int8 (N, n_lights) 0 green, 1 yellow, 2 red",
+    "label_ok": "bool (N,) the frame may train (perturbing agents only; see OPTIONAL_MANIFEST_KEYS)",
     "meta": "uint8 JSON: route spec, agent, termination, kinds, light lines, per-frame plan extras",
 }
 LIGHT_CODES = {"green": 0, "yellow": 1, "red": 2}
