@@ -328,7 +328,7 @@ def cmd_reproduce(a) -> int:
 
     path = reproduce(ReproduceConfig(out=a.out, data=a.data, workers=a.workers, seeds=a.seeds,
                                      device=a.device, retrain=a.retrain, routes_per_type=a.routes_per_type,
-                                     train_suite=a.train_suite, eval_suite=a.eval_suite,
+                                     train_suite=a.train_suite, dart_every=a.dart_every, eval_suite=a.eval_suite,
                                      agents_dir=a.agents_dir, epochs=a.epochs,
                                      max_minutes=a.max_minutes))
     print(f"leaderboards: {path}")
@@ -453,6 +453,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--retrain", action="store_true", help="train even where a checkpoint exists")
     rp.add_argument("--routes-per-type", type=int, default=6,
                     help="demonstrations from the train routes with index < N per type (0: all)")
+    rp.add_argument("--dart-every", type=int, default=2,
+                    help="expert-dart recoveries on every n-th demonstration route (0: none)")
     rp.add_argument("--train-suite", default="train", help="suite the demonstrations come from")
     rp.add_argument("--eval-suite", default="bench2drive220", help="suite every agent is evaluated on")
     rp.add_argument("--agents-dir", help="checkpoint folder, trained into and evaluated from "

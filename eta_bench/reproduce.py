@@ -33,6 +33,17 @@ class ReproduceConfig:
     # checkpoints already there are reused unless retrain
     retrain: bool = False
     routes_per_type: int = 6  # demonstrations from the train routes with index < this (0: all 25 per type)
+    # Recoveries: expert-dart (its controls perturbed in bursts) on every dart_every-th of those
+    # routes, into <data>_dart; the variants (not the encoder) train on both folders. 0: none.
+    dart_every: int = 2
+
+
+def dart_routes(suite: str, per_type: int, every: int) -> list[str]:
+    """Every `every`-th route (suite order) of the demonstration routes: those of expert-dart."""
+    from eta_bench.scenarios.suites import load_suite
+
+    ids = train_routes(suite, per_type) or [r.route_id for r in load_suite(suite).routes]
+    return ids[::every] if every > 0 else []
 
 
 def train_routes(suite: str, per_type: int) -> list[str] | None:
@@ -118,6 +129,13 @@ def _reproduce(cfg: ReproduceConfig) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     _stage(out, "collect", lambda: collect(cfg.train_suite, cfg.data, workers=cfg.workers, resume=True,
                                            routes=train_routes(cfg.train_suite, cfg.routes_per_type)))
+    data = cfg.data
+    if cfg.dart_every > 0:
+        dart = f"{cfg.data.rstrip('/')}_dart"
+        _stage(out, "collect-dart", lambda: collect(cfg.train_suite, dart, workers=cfg.workers, resume=True,
+                                                    agent="expert-dart", routes=dart_routes(
+                                                        cfg.train_suite, cfg.routes_per_type, cfg.dart_every)))
+        data = [cfg.data, dart]
     enc = Path(cfg.agents_dir) / "encoder_pretrained.pt"
     if cfg.retrain or not enc.exists():
         _stage(out, "train-encoder", lambda: train("encoder", cfg.data, epochs=cfg.epochs,
@@ -129,7 +147,7 @@ def _reproduce(cfg: ReproduceConfig) -> Path:
         ckpt = Path(cfg.agents_dir) / f"{v}.pt"
         if ckpt.exists() and not cfg.retrain:
             continue
-        _stage(out, f"train-{v}", lambda v=v: train(v, cfg.data, epochs=cfg.epochs, device=cfg.device,
+        _stage(out, f"train-{v}", lambda v=v: train(v, data, epochs=cfg.epochs, device=cfg.device,
                                                      out_dir=cfg.agents_dir, max_minutes=cfg.max_minutes))
     evals = []
     for v in ("expert",) + VARIANTS:

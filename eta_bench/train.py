@@ -78,7 +78,7 @@ def train(agent_name: str, data_dir, epochs: int | None = None, device: str = "c
                                                           progress) for d in folders(data_dir)])
     ds = open_dataset(data_dir, images=store is None and cfg.kind != "mlp",  # mlp is blind
                       image_period=tc.frame_period)  # (a folder's; a Dataset given as such is taken whole)
-    weights = sample_weights(ds, tc.sampler, {"accel_from_scratch": tc.scratch_weight})
+    weights = sample_weights(ds, tc.sampler, bucket_overrides(tc))
     if not weights.any():
         raise TrainError(f"{data_dir}: no frame may train (every label_ok is False)")
     if store is not None:
@@ -465,6 +465,12 @@ class FeatureStores:
     def describe(self) -> dict | list[dict]:
         d = [s.describe() for s in self.stores]
         return d[0] if len(d) == 1 else d
+
+
+def bucket_overrides(tc) -> dict[str, float]:
+    """The bucket weights a TrainConfig sets over eta_bench.data.buckets.WEIGHTS."""
+    return {"accel_from_scratch": tc.scratch_weight, "hazard_front": tc.hazard_weight,
+            "swerving": tc.hazard_weight}
 
 
 def sample_weights(ds: Dataset, mode: str = "balanced", weights: dict[str, float] | None = None) -> np.ndarray:

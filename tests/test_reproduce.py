@@ -50,3 +50,11 @@ def test_a_running_stage_writes_its_time_so_far(tmp_path, monkeypatch):
 
     reproduce._stage(tmp_path, "collect", fn)
     assert seen and 0.1 <= seen[0] <= 0.3 + 1.0
+
+
+def test_dart_recoveries_come_from_every_nth_demonstration_route():
+    demo = reproduce.train_routes("train", 2)
+    assert len(demo) == 88  # 2 of each of the 44 types
+    assert reproduce.dart_routes("train", 2, 2) == demo[::2]
+    assert reproduce.dart_routes("train", 2, 0) == []
+    assert len(reproduce.dart_routes("train", 0, 2)) == 550  # all 1,100 train routes, every 2nd

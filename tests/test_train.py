@@ -328,3 +328,16 @@ def test_folders_train_as_one_and_frames_marked_not_ok_are_never_drawn(demo_fold
     ok_in_store = (stores.row_of >= 0) & both.label_ok
     assert run["samples_drawn_from"] == int(ok_in_store.sum())
     assert [d["frames"] for d in run["feature_store"]] == [int((s.row_of >= 0).sum()) for s in stores.stores]
+
+
+def test_the_configs_bucket_weights_reach_the_sampler():
+    from eta_bench.data import buckets as bk
+    from eta_bench.train import bucket_overrides
+
+    tc = _cfg("base", scratch_weight=2.0, hazard_weight=4.0).train
+    f = np.zeros((4, len(bk.BUCKETS)), bool)
+    for i, b in enumerate(("accel_from_scratch", "hazard_front", "swerving", "coasting")):
+        f[i, bk.BUCKET_INDEX[b]] = True
+    np.testing.assert_allclose(bk.frame_weights(f, "max", bucket_overrides(tc)), [2.0, 4.0, 4.0, 1.0])
+    with pytest.raises(ValueError, match="hazard_weight"):
+        _cfg("base", hazard_weight=-1.0)

@@ -91,6 +91,9 @@ class TrainConfig:
     speed_dropout: float = 0.0  # probability per sample that f_action reads speed 0 in training
     #   (against inertia: "standing still" must then come from the camera; at test it reads the speed)
     scratch_weight: float = 1.0  # sampling weight of the accel_from_scratch bucket (the paper: 1)
+    # Sampling weight of the hazard_front and swerving buckets (something in the ego lane ahead;
+    # the expert leaving its lane around it): 1 as the paper.
+    hazard_weight: float = 1.0
     max_minutes: float = 45.0  # [min] wall-clock cap of one training run (0: none)
     sampler: str = "balanced"  # bucket weighting (eta_bench.data.buckets.frame_weights): balanced | max
     past_action: str = "predicted"  # what f_forecast reads as the action of t - delta: "predicted",
@@ -110,6 +113,8 @@ class TrainConfig:
             raise ValueError(f"train.speed_dropout must be in [0, 1], got {self.speed_dropout}")
         if self.scratch_weight < 0:
             raise ValueError(f"train.scratch_weight must be >= 0, got {self.scratch_weight}")
+        if self.hazard_weight < 0:
+            raise ValueError(f"train.hazard_weight must be >= 0, got {self.hazard_weight}")
         if self.lr <= 0 or self.lr_encoder < 0:
             raise ValueError("train.lr must be > 0 and train.lr_encoder >= 0")
 
