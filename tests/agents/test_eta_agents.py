@@ -575,3 +575,26 @@ def test_a_slot_whose_controller_fails_is_that_slots_result_only(monkeypatch):
     monkeypatch.setattr(eta.WaypointController, "__call__", fails_for_slot_1)
     got = agent.act_batch(obs, [0, 1])
     assert isinstance(got[1], RuntimeError) and got[0].shape == (2,)
+
+
+def test_open_loop_probe_scores_a_checkpoint_on_collected_frames(tmp_path):
+    from eta_bench.agents.eta.probe import open_loop
+    from eta_bench.data.collect import collect
+
+    folder = tmp_path / "d"
+    collect("smoke", str(folder), agent="expert", routes=["0046"], progress=False)
+    good = open_loop("agents/base.pt", str(folder), every=4)
+    assert good["frames"] > 20 and good["stop_frames"] > 0
+    assert 0 <= good["stop_predicted_share"] <= 1
+    # untrained weights are far off the expert's waypoints; the trained ones much closer
+    untrained = tmp_path / "untrained.pt"
+    from eta_bench.agents.eta import load_config
+    from eta_bench.agents.eta.config import build_model
+    from eta_bench.agents.eta.checkpoints import save_checkpoint
+
+    cfg = load_config("base")
+    save_checkpoint(untrained, build_model(cfg), cfg, {}, encoder=None)
+    bad = open_loop(str(untrained), str(folder), every=4)
+    assert good["waypoints_l1"] < 0.5 * bad["waypoints_l1"]
+    with pytest.raises(ValueError, match="features"):
+        open_loop("agents/async.pt", str(folder), variant="async")
